@@ -1,0 +1,37 @@
+"""Snapshots of Gymnasium's classic-control envs (CartPole, Acrobot, MountainCar, Pendulum).
+
+Their whole state is plain Python data on the env: ``state``, CartPole's
+``steps_beyond_terminated``, Pendulum's ``last_u`` and so on. The general
+attribute capture takes all of it, renderer objects excluded; the RNG and the
+wrapper stack are handled by :func:`sva_gym.snapshot`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sva_gym.snapshot import capture_attributes, restore_attributes
+
+_CLASSES = frozenset(
+    {"CartPoleEnv", "AcrobotEnv", "MountainCarEnv", "Continuous_MountainCarEnv", "PendulumEnv"}
+)
+# Rendering handles and the RNG (saved separately by sva_gym.snapshot).
+_SKIP = ("screen", "clock", "surf", "_np_random", "_np_random_seed", "isopen")
+
+
+class ClassicControlAdapter:
+    """Adapter for the classic-control envs shipped with Gymnasium."""
+
+    name = "classic"
+
+    def matches(self, env: Any) -> bool:
+        return type(env).__name__ in _CLASSES
+
+    def get_state(self, env: Any) -> dict[str, Any]:
+        return capture_attributes(env, _SKIP)
+
+    def set_state(self, env: Any, state: dict[str, Any]) -> None:
+        restore_attributes(env, state)
+
+
+ADAPTER = ClassicControlAdapter()

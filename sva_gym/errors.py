@@ -1,0 +1,71 @@
+"""The sva-gym error hierarchy.
+
+Every error sva-gym raises on purpose derives from :class:`SvaError`, and each
+also derives from the built-in type a caller would expect (``TypeError`` for a
+wrong kind of object, ``ValueError`` for a wrong value), so ``except ValueError``
+keeps working for code that does not know about sva-gym.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+__all__ = [
+    "DatasetError",
+    "DependencyNotInstalled",
+    "EnvError",
+    "PolicyError",
+    "RestoreMismatchError",
+    "SnapshotUnsupportedError",
+    "SvaError",
+    "require_package",
+]
+
+
+class SvaError(Exception):
+    """Base class of every error raised by sva-gym."""
+
+
+class DependencyNotInstalled(SvaError, ImportError):
+    """An optional dependency is missing; the message says which extra to install."""
+
+
+class SnapshotUnsupportedError(SvaError, TypeError):
+    """No adapter and no ``get_state``/``set_state`` protocol covers this env."""
+
+
+class RestoreMismatchError(SvaError, AssertionError):
+    """A restore followed by a replay did not reproduce the recorded steps."""
+
+
+class PolicyError(SvaError, ValueError):
+    """A policy broke the ``sample(obs, n)`` contract (wrong count, shape or values)."""
+
+
+class EnvError(SvaError, ValueError):
+    """An environment returned something the search cannot use (e.g. a NaN reward)."""
+
+
+class DatasetError(SvaError, ValueError):
+    """A dataset is empty, malformed, or of an incompatible format version."""
+
+
+def require_package(module: str, *, extra: str, package: str | None = None) -> ModuleType:
+    """Import ``module`` or raise :class:`DependencyNotInstalled` naming the extra.
+
+    Args:
+        module: the module to import, e.g. ``"metaworld"``.
+        extra: the sva-gym extra that installs it, e.g. ``"metaworld"``.
+        package: the PyPI name when it differs from ``module``.
+
+    >>> require_package("math", extra="dev").sqrt(4.0)
+    2.0
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        name = package or module
+        raise DependencyNotInstalled(
+            f"{name} is not installed; install it with: pip install \"sva-gym[{extra}]\""
+        ) from exc

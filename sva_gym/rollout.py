@@ -1,0 +1,213 @@
+"""Executing candidates and whole episodes: shared by search, evaluation and pass@k.
+
+A candidate is one action (``[*action_shape]``) or an action chunk
+(``[H, *action_shape]``); :func:`execute` runs a chunk step by step and stops it
+at termination or truncation.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sva_gym.errors import EnvError, PolicyError
+
+__all__ = [
+    "Episode",
+    "Execution",
+    "as_candidates",
+    "candidate_layout",
+    "execute",
+    "run_episode",
+    "success_fn",
+]
+
+
+def candidate_layout(action_space: gym.Space) -> tuple[tuple[int, ...], int | None]:
+    """``(action_shape, discrete_n)`` of an env's action space."""
+    if isinstance(action_space, gym.spaces.Discrete):
+        return (), int(action_space.n)
+    shape = action_space.shape
+    if shape is None:
+        raise TypeError(
+            f"action space {action_space} has no fixed shape; sva-gym supports Discrete, "
+            "Box and MultiDiscrete/MultiBinary action spaces"
+        )
+    return tuple(shape), None
+
+
+def as_candidates(raw: Any, n: int, action_shape: tuple[int, ...], *, who: str = "policy") -> np.ndarray:
+    """Check and stack what ``policy.sample(obs, n)`` returned into ``[n, *cand_shape]``.
+
+    ``cand_shape`` is ``action_shape`` (single actions) or ``(H, *action_shape)``
+    (chunks of ``H`` steps).
+
+    Raises:
+        PolicyError: wrong number of candidates, wrong shape, or non-finite values.
+    """
+    try:
+        arr = np.stack([np.asarray(c) for c in raw]) if isinstance(raw, list | tuple) else np.asarray(raw)
+    except ValueError as exc:
+        raise PolicyError(f"{who}.sample(obs, {n}) returned candidates of different shapes: {exc}") from exc
+    if arr.ndim == 0 or arr.shape[0] != n:
+        got = "a scalar" if arr.ndim == 0 else f"{arr.shape[0]} candidates"
+        raise PolicyError(
+            f"{who}.sample(obs, {n}) returned {got}; expected {n} (an array of shape "
+            f"({n}, *action_shape) with action_shape={action_shape}, or ({n}, H, *action_shape))"
+        )
+    cand = arr.shape[1:]
+    k = len(action_shape)
+    if not (cand == action_shape or (len(cand) == k + 1 and cand[1:] == action_shape and cand[0] > 0)):
+        raise PolicyError(
+            f"{who}.sample(obs, {n}) returned candidates of shape {cand}; expected {action_shape} "
+            f"(one action) or (H, *{action_shape}) (a chunk of H actions)"
+        )
+    if arr.dtype == object:
+        raise PolicyError(f"{who}.sample returned an object array; return numbers")
+    if arr.dtype.kind in "fc" and not np.isfinite(arr).all():
+        raise PolicyError(f"{who}.sample(obs, {n}) returned non-finite values (NaN or inf)")
+    return arr
+
+
+@dataclass
+class Execution:
+    """What executing one candidate did."""
+
+    obs: Any
+    reward: float  # discounted sum over the steps
+    raw_reward: float  # undiscounted sum
+    steps: int
+    terminated: bool
+    truncated: bool
+    info: dict[str, Any]
+    success: bool = False
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+def _success_in(info: dict[str, Any]) -> bool:
+    v = info.get("success", info.get("is_success", False))
+    try:
+        return bool(v)
+    except (TypeError, ValueError):
+        return False
+
+
+def execute(
+    env: gym.Env,
+    candidate: np.ndarray,
+    *,
+    action_ndim: int,
+    gamma: float = 1.0,
+    step_time: list[float] | None = None,
+) -> Execution:
+    """Run ``candidate`` in ``env``: one step, or a chunk step by step until done.
+
+    Raises:
+        EnvError: the env returned a NaN or infinite reward.
+    """
+    chunk = candidate if np.ndim(candidate) == action_ndim + 1 else candidate[None]
+    total, raw, disc = 0.0, 0.0, 1.0
+    success = False
+    obs: Any = None
+    terminated = truncated = False
+    info: dict[str, Any] = {}
+    steps = 0
+    for action in chunk:
+        t0 = time.perf_counter()
+        obs, r, terminated, truncated, info = env.step(action)
+        if step_time is not None:
+            step_time[0] += time.perf_counter() - t0
+        r = float(r)
+        if not math.isfinite(r):
+            raise EnvError(
+                f"env returned a non-finite reward {r!r} after {steps} steps of a candidate; "
+                "the search cannot back up NaN/inf returns (check the env for instability)"
+            )
+        total += disc * r
+        raw += r
+        disc *= gamma
+        steps += 1
+        success = success or _success_in(info)
+        if terminated or truncated:
+            break
+    return Execution(obs, total, raw, steps, bool(terminated), bool(truncated), info, success)
+
+
+@dataclass
+class Episode:
+    """One episode's outcome."""
+
+    seed: int | None
+    success: bool
+    episode_return: float
+    length: int  # env steps
+    decisions: int
+    terminated: bool
+    truncated: bool
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+SuccessFn = Callable[[Episode], bool]
+
+
+def success_fn(kind: str | SuccessFn) -> SuccessFn:
+    """How an episode counts as a success.
+
+    ``"info"``: some step's ``info["success"]`` (or ``info["is_success"]``) was true
+    (Meta-World, robosuite, Gymnasium-Robotics). ``"survive"``: it reached the time
+    limit without terminating (CartPole). ``"terminate"``: it terminated (goal
+    reached, e.g. MountainCar). Or any ``f(episode) -> bool``.
+    """
+    if callable(kind):
+        return kind
+    if kind == "info":
+        return lambda ep: bool(ep.extra.get("info_success", False))
+    if kind == "survive":
+        return lambda ep: ep.truncated and not ep.terminated
+    if kind == "terminate":
+        return lambda ep: ep.terminated
+    raise ValueError(f"unknown success {kind!r}; expected one of 'info', 'survive', 'terminate' or a callable")
+
+
+def run_episode(
+    env: gym.Env,
+    choose: Callable[[Any], np.ndarray],
+    *,
+    seed: int | None,
+    success: str | SuccessFn = "info",
+    max_decisions: int | None = None,
+    on_decision: Callable[[int, Any, np.ndarray, Execution], None] | None = None,
+) -> Episode:
+    """Reset ``env`` with ``seed`` and run ``choose(obs) -> candidate`` until the episode ends."""
+    is_success = success_fn(success)
+    action_shape, _ = candidate_layout(env.action_space)
+    obs, _ = env.reset(seed=seed)
+    ret, length, decisions = 0.0, 0, 0
+    info_success = False
+    terminated = truncated = False
+    while not (terminated or truncated):
+        if max_decisions is not None and decisions >= max_decisions:
+            break
+        cand = choose(obs)
+        ex = execute(env, np.asarray(cand), action_ndim=len(action_shape))
+        if on_decision is not None:
+            on_decision(decisions, obs, cand, ex)
+        obs = ex.obs
+        ret += ex.raw_reward
+        length += ex.steps
+        decisions += 1
+        info_success = info_success or ex.success
+        terminated, truncated = ex.terminated, ex.truncated
+    ep = Episode(seed, False, ret, length, decisions, terminated, truncated,
+                 {"info_success": info_success})
+    ep.success = bool(is_success(ep))
+    return ep

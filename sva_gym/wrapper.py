@@ -1,0 +1,506 @@
+"""``SearchWrapper``: MCTS over a frozen policy's own samples in a resettable env.
+
+The wrapper is the thin env-backed shell around :func:`sva_gym.search.run_mcts`:
+it snapshots and restores the env, executes candidates (chunks step by step),
+calls the policy, and turns every visited edge into a :class:`~sva_gym.dataset.Sample`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sva_gym.dataset import DatasetInfo, DatasetWriter, Sample, ValueDataset
+from sva_gym.errors import PolicyError
+from sva_gym.protocols import check_policy
+from sva_gym.rollout import (
+    Episode,
+    SuccessFn,
+    as_candidates,
+    candidate_layout,
+    execute,
+    success_fn,
+)
+from sva_gym.search import Transition, run_mcts
+from sva_gym.snapshot import Snapshot, find_adapter, restore, snapshot
+from sva_gym.tree import Tree
+
+__all__ = ["SearchResult", "SearchStats", "SearchWrapper", "collect", "unique_candidates"]
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """The outcome of one ``search()`` from the current state.
+
+    Attributes:
+        action: the chosen root candidate.
+        index: its index in ``candidates``.
+        candidates: ``[A, *cand_shape]`` distinct root candidates.
+        q_values: ``[A]`` MCTS Q-values (discounted returns).
+        visit_counts: ``[A]`` root visit counts.
+        priors: ``[A]`` PUCT priors.
+        tree: the search tree.
+        samples: the samples this search produced.
+    """
+
+    action: np.ndarray
+    index: int
+    candidates: np.ndarray
+    q_values: np.ndarray
+    visit_counts: np.ndarray
+    priors: np.ndarray
+    tree: Tree = field(repr=False)
+    samples: list[Sample] = field(repr=False, default_factory=list)
+
+
+@dataclass
+class SearchStats:
+    """Where a wrapper's search time went (seconds) and how much it simulated."""
+
+    searches: int = 0
+    env_steps: int = 0
+    policy_calls: int = 0
+    search_seconds: float = 0.0
+    step_seconds: float = 0.0
+    policy_seconds: float = 0.0
+    snapshot_seconds: float = 0.0
+    restore_seconds: float = 0.0
+
+    @property
+    def bookkeeping_seconds(self) -> float:
+        """Search time spent outside env steps and policy calls (snapshots included)."""
+        return self.search_seconds - self.step_seconds - self.policy_seconds
+
+    def as_dict(self) -> dict[str, float]:
+        d = dict(vars(self))
+        d["bookkeeping_seconds"] = self.bookkeeping_seconds
+        return d
+
+
+def unique_candidates(candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct candidates in order of first appearance and how often each occurred.
+
+    >>> unique_candidates(np.array([1, 0, 1, 1]))
+    (array([1, 0]), array([3, 1]))
+    """
+    flat = candidates.reshape(len(candidates), -1)
+    _, first, inverse, counts = np.unique(
+        flat, axis=0, return_index=True, return_inverse=True, return_counts=True
+    )
+    order = np.argsort(first)
+    return candidates[first[order]], counts[order]
+
+
+class _EnvCallbacks:
+    """The search callbacks backed by a real env; keeps timing counters."""
+
+    def __init__(self, w: SearchWrapper):
+        self.w = w
+        self.at: Snapshot | None = None  # the snapshot the env is known to be in
+
+    def _goto(self, state: Snapshot) -> None:
+        if self.at is not state:
+            t0 = time.perf_counter()
+            restore(self.w.env, state, _adapter=self.w._adapter)
+            self.w.stats.restore_seconds += time.perf_counter() - t0
+        self.at = None
+
+    def _sample(self, obs: Any, n: int) -> np.ndarray:
+        w = self.w
+        t0 = time.perf_counter()
+        raw = w.policy.sample(obs, n)
+        w.stats.policy_seconds += time.perf_counter() - t0
+        w.stats.policy_calls += 1
+        return as_candidates(raw, n, w.action_shape)
+
+    def _execute(self, cand: np.ndarray):
+        w = self.w
+        timer = [0.0]
+        ex = execute(w.env, cand, action_ndim=len(w.action_shape), gamma=w.gamma, step_time=timer)
+        w.stats.step_seconds += timer[0]
+        w.stats.env_steps += ex.steps
+        return ex
+
+    def propose(self, state: Any, obs: Any) -> tuple[np.ndarray, np.ndarray]:
+        w = self.w
+        cands = self._sample(obs, w.num_candidates)
+        uniq, counts = unique_candidates(cands)
+        return uniq, w._priors(obs, uniq, counts)
+
+    def transition(self, state: Snapshot, candidate: np.ndarray) -> Transition:
+        self._goto(state)
+        ex = self._execute(candidate)
+        t0 = time.perf_counter()
+        snap = snapshot(self.w.env, _adapter=self.w._adapter)
+        self.w.stats.snapshot_seconds += time.perf_counter() - t0
+        self.at = snap
+        return Transition(
+            snap, ex.obs, ex.reward, self.w.gamma**ex.steps, ex.done, ex.steps,
+            {"success": ex.success},
+        )
+
+    def evaluate(self, state: Snapshot, obs: Any) -> float:
+        self._goto(state)
+        w = self.w
+        g, disc = 0.0, 1.0
+        for _ in range(w.rollout_depth):
+            ex = self._execute(self._sample(obs, 1)[0])
+            g += disc * ex.reward
+            disc *= w.gamma**ex.steps
+            obs = ex.obs
+            if ex.done:
+                break
+        return g
+
+
+class SearchWrapper(gym.Wrapper):
+    """Plans each decision by PUCT MCTS over the frozen policy's own candidates.
+
+    ``search()`` runs ``num_simulations`` simulations from the current state and
+    leaves the env bit-exactly as it found it. ``step(action)`` executes an action
+    or an action chunk; ``search_step()`` does both. Every visited edge is added
+    to ``dataset`` as a training sample for the Q-model.
+
+    >>> import gymnasium as gym, numpy as np, sva_gym
+    >>> class Coin:
+    ...     rng = np.random.default_rng(0)
+    ...     def sample(self, obs, n):
+    ...         return self.rng.integers(0, 2, size=n)
+    >>> env = sva_gym.SearchWrapper(gym.make("CartPole-v1"), Coin(), num_simulations=8,
+    ...                             rollout_depth=5, dataset=sva_gym.ValueDataset())
+    >>> obs, info = env.reset(seed=0)
+    >>> result = env.search()
+    >>> int(result.visit_counts.sum()), len(env.dataset) > 0
+    (8, True)
+
+    Args:
+        env: a Gymnasium env that an adapter or the ``get_state``/``set_state``
+            protocol can snapshot (see :func:`sva_gym.snapshot`).
+        policy: the frozen policy, with ``sample(obs, n)`` (and optionally ``log_prob``).
+        num_candidates: N, candidates sampled at each expanded node.
+        num_simulations: simulations per ``search()``.
+        rollout_depth: D, policy decisions in each leaf rollout.
+        gamma: discount per env step (a chunk of H steps discounts by ``gamma**H``).
+        c_puct: PUCT exploration weight (on min-max normalised Q when ``normalize_q``).
+        dataset: where samples go; ``None`` keeps none.
+        seed: passed once to ``policy.seed(seed)`` when the policy has one.
+        action_selection: ``"visits"`` (most visited root edge) or ``"q"`` (highest Q).
+        reuse_tree: keep the subtree below the executed action for the next search.
+        normalize_q: min-max normalise Q inside PUCT.
+        prior: ``"auto"`` (``log_prob`` if the policy has it, else frequency),
+            ``"log_prob"``, ``"frequency"`` or ``"uniform"``.
+        history_len: executed actions kept as each sample's history.
+        task: task name stored in samples (default: the env id).
+        instruction: language instruction stored in samples (default:
+            ``info["instruction"]`` from ``reset``, if any).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        policy: Any,
+        *,
+        num_candidates: int = 16,
+        num_simulations: int = 32,
+        rollout_depth: int = 10,
+        gamma: float = 0.99,
+        c_puct: float = 2.0,
+        dataset: ValueDataset | None = None,
+        seed: int | None = None,
+        action_selection: str = "visits",
+        reuse_tree: bool = False,
+        normalize_q: bool = True,
+        prior: str = "auto",
+        history_len: int = 4,
+        task: str | None = None,
+        instruction: str | None = None,
+    ):
+        super().__init__(env)
+        check_policy(policy)
+        for name, value, low in (
+            ("num_candidates", num_candidates, 1),
+            ("num_simulations", num_simulations, 1),
+            ("rollout_depth", rollout_depth, 0),
+            ("history_len", history_len, 0),
+        ):
+            if not isinstance(value, int | np.integer) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+        if c_puct < 0:
+            raise ValueError(f"c_puct must be >= 0, got {c_puct}")
+        if action_selection not in ("visits", "q"):
+            raise ValueError(f"unknown action_selection {action_selection!r}; expected one of 'visits', 'q'")
+        if prior not in ("auto", "log_prob", "frequency", "uniform"):
+            raise ValueError(
+                f"unknown prior {prior!r}; expected one of 'auto', 'log_prob', 'frequency', 'uniform'"
+            )
+        if prior == "log_prob" and not callable(getattr(policy, "log_prob", None)):
+            raise PolicyError(f"prior='log_prob' but policy {type(policy).__name__} has no log_prob(obs, candidates)")
+        self._adapter = find_adapter(env)  # raises SnapshotUnsupportedError with advice
+        self.policy = policy
+        self.num_candidates = int(num_candidates)
+        self.num_simulations = int(num_simulations)
+        self.rollout_depth = int(rollout_depth)
+        self.gamma = float(gamma)
+        self.c_puct = float(c_puct)
+        self.dataset = dataset
+        self.action_selection = action_selection
+        self.reuse_tree = reuse_tree
+        self.normalize_q = normalize_q
+        self.prior = prior
+        self.history_len = int(history_len)
+        self.task = task if task is not None else (env.spec.id if env.spec else type(env.unwrapped).__name__)
+        self.instruction = instruction
+        self.action_shape, self.discrete_n = candidate_layout(env.action_space)
+        self.stats = SearchStats()
+        self.episode = -1
+        self._seed: int | None = None
+        self._obs: Any = None
+        self._steps = 0
+        self._done = True
+        self._history: deque[np.ndarray] = deque(maxlen=max(self.history_len, 1))
+        self._tree: Tree | None = None
+        self._last: SearchResult | None = None
+        self._reset_instruction: str | None = None
+        if seed is not None and callable(getattr(policy, "seed", None)):
+            policy.seed(seed)
+
+    # -- gymnasium API ------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.episode += 1
+        self._seed, self._obs, self._steps, self._done = seed, obs, 0, False
+        self._history.clear()
+        self._tree = self._last = None
+        instr = info.get("instruction", info.get("language_instruction"))
+        self._reset_instruction = instr if isinstance(instr, str) else None
+        return obs, info
+
+    def step(self, action: Any):
+        """Execute ``action`` (one action or a chunk, step by step) in the real env.
+
+        Returns the usual ``(obs, reward, terminated, truncated, info)`` with the
+        undiscounted reward summed over the chunk and ``info["chunk_steps"]``.
+        """
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        cand = np.asarray(action)
+        ex = execute(self.env, cand, action_ndim=len(self.action_shape))
+        reused = None
+        if self.reuse_tree and self._tree is not None and self._last is not None:
+            if cand.shape == self._last.action.shape and np.array_equal(cand, self._last.action):
+                child = int(self._tree.children[Tree.ROOT_INDEX, self._last.index])
+                if child != Tree.UNVISITED and self._tree.is_expanded(child):
+                    reused = self._tree.subtree(child)
+        self._tree, self._last = reused, None
+        self._obs = ex.obs
+        self._steps += 1
+        self._done = ex.done
+        self._history.append(cand)
+        info = dict(ex.info)
+        info["chunk_steps"] = ex.steps
+        info["chunk_success"] = ex.success
+        return ex.obs, ex.raw_reward, ex.terminated, ex.truncated, info
+
+    # -- search ---------------------------------------------------------------------
+    def _priors(self, obs: Any, uniq: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        mode = self.prior
+        if mode == "auto":
+            mode = "log_prob" if callable(getattr(self.policy, "log_prob", None)) else "frequency"
+        if mode == "uniform":
+            return np.full(len(uniq), 1.0 / len(uniq))
+        if mode == "frequency":
+            return counts / counts.sum()
+        lp = np.asarray(self.policy.log_prob(obs, uniq), np.float64).reshape(-1)
+        if lp.shape != (len(uniq),) or not np.isfinite(lp).all():
+            raise PolicyError(
+                f"policy.log_prob(obs, candidates) must return {len(uniq)} finite numbers, "
+                f"got shape {lp.shape}"
+            )
+        p = np.exp(lp - lp.max())
+        return p / p.sum()
+
+    def search(self) -> SearchResult:
+        """Plan from the current state; the env is left exactly as it was."""
+        if self._obs is None:
+            raise RuntimeError("call reset() before search()")
+        if self._done:
+            raise RuntimeError("the episode has ended; call reset() before search()")
+        t_start = time.perf_counter()
+        t0 = time.perf_counter()
+        root = snapshot(self.env, _adapter=self._adapter)
+        self.stats.snapshot_seconds += time.perf_counter() - t0
+        tree = self._tree
+        if tree is None:
+            tree = Tree.empty(self.num_candidates, capacity=self.num_simulations + 1)
+            tree.add_node(root, self._obs)
+        else:
+            tree.states[Tree.ROOT_INDEX] = root
+        before = tree.visits[: tree.num_nodes].copy()
+        callbacks = _EnvCallbacks(self)
+        callbacks.at = root
+        try:
+            run_mcts(
+                tree, callbacks, num_simulations=self.num_simulations,
+                c_puct=self.c_puct, normalize_q=self.normalize_q,
+            )
+        finally:
+            t0 = time.perf_counter()
+            restore(self.env, root, _adapter=self._adapter)
+            self.stats.restore_seconds += time.perf_counter() - t0
+        summary = tree.summary()
+        if self.action_selection == "visits":
+            key = np.lexsort((-np.arange(len(summary["q_values"])), summary["q_values"], summary["visit_counts"]))
+        else:
+            visited = summary["visit_counts"] > 0
+            q = np.where(visited, summary["q_values"], -np.inf)
+            key = np.lexsort((-np.arange(len(q)), summary["visit_counts"], q))
+        index = int(key[-1])
+        samples = self._samples(tree, before)
+        if self.dataset is not None and samples:
+            if self.dataset.info is None:
+                obs_shape = tuple(np.shape(self._obs))
+                self.dataset.info = DatasetInfo(obs_shape, tuple(samples[0].action.shape), self.discrete_n)
+            self.dataset.extend(samples)
+        self._tree = tree
+        result = SearchResult(
+            action=tree.candidates[Tree.ROOT_INDEX][index],
+            index=index,
+            candidates=tree.candidates[Tree.ROOT_INDEX],
+            tree=tree,
+            samples=samples,
+            **summary,
+        )
+        self._last = result
+        self.stats.searches += 1
+        self.stats.search_seconds += time.perf_counter() - t_start
+        return result
+
+    def search_step(self):
+        """``search()`` then ``step(result.action)``; returns ``(result, step_output)``."""
+        result = self.search()
+        return result, self.step(result.action)
+
+    def _path_actions(self, tree: Tree, node: int) -> list[np.ndarray]:
+        acts = []
+        while node != Tree.ROOT_INDEX:
+            p, a = int(tree.parent[node]), int(tree.parent_action[node])
+            acts.append(tree.candidates[p][a])
+            node = p
+        return acts[::-1]
+
+    def _samples(self, tree: Tree, before: np.ndarray) -> list[Sample]:
+        if self.dataset is None:
+            return []
+        fresh = tree.visits[: tree.num_nodes].copy()
+        fresh[: len(before)] -= before
+        out = []
+        instruction = self.instruction if self.instruction is not None else self._reset_instruction
+        real = list(self._history)[-self.history_len :] if self.history_len else []
+        hist_cache: dict[int, list[np.ndarray]] = {}
+        for node, a in np.argwhere(fresh > 0):
+            node, a = int(node), int(a)
+            if node not in hist_cache:
+                h = (real + self._path_actions(tree, node))[-self.history_len :] if self.history_len else []
+                hist_cache[node] = h
+            h = hist_cache[node]
+            cand = tree.candidates[node][a]
+            history = np.stack(h) if h and all(x.shape == cand.shape for x in h) else None
+            out.append(
+                Sample(
+                    obs=np.asarray(tree.observations[node]),
+                    action=np.asarray(cand),
+                    target=float(tree.q[node, a]),
+                    visits=int(tree.visits[node, a]),
+                    prior=float(tree.prior[node, a]),
+                    depth=int(tree.depth[node]),
+                    episode=self.episode,
+                    step=self._steps,
+                    seed=self._seed,
+                    task=self.task,
+                    instruction=instruction,
+                    history=history,
+                    meta={"root": node == Tree.ROOT_INDEX, "terminal": bool(tree.terminal[node, a])},
+                )
+            )
+        return out
+
+    # -- episodes -------------------------------------------------------------------
+    def collect(
+        self,
+        seeds: Iterable[int],
+        *,
+        max_decisions: int | None = None,
+        success: str | SuccessFn = "info",
+        out: str | None = None,
+        progress: bool = True,
+    ) -> list[Episode]:
+        """Run one searched episode per seed; see :func:`collect`."""
+        return collect(self, seeds, max_decisions=max_decisions, success=success, out=out,
+                       progress=progress)
+
+
+def collect(
+    wrapper: SearchWrapper,
+    seeds: Iterable[int],
+    *,
+    max_decisions: int | None = None,
+    success: str | SuccessFn = "info",
+    out: str | None = None,
+    progress: bool = True,
+    on_episode: Callable[[Episode], None] | None = None,
+) -> list[Episode]:
+    """Run searched episodes, one per seed, filling ``wrapper.dataset``.
+
+    Each decision is ``search()`` then executing the chosen root candidate.
+    With ``out``, each finished episode's samples are also appended to that
+    dataset directory as one shard, atomically, so an interrupted collection
+    keeps every finished episode.
+
+    Returns:
+        One :class:`~sva_gym.rollout.Episode` per seed.
+    """
+    from tqdm.auto import tqdm
+
+    seeds = list(seeds)
+    is_success = success_fn(success)
+    if wrapper.dataset is None:
+        wrapper.dataset = ValueDataset()
+    writer: DatasetWriter | None = None
+    episodes = []
+    bar = tqdm(seeds, desc=f"search {wrapper.task}", unit="ep", disable=not progress)
+    for seed in bar:
+        wrapper.reset(seed=int(seed))
+        start = len(wrapper.dataset)
+        ret, length, decisions, info_success = 0.0, 0, 0, False
+        terminated = truncated = False
+        while not (terminated or truncated):
+            if max_decisions is not None and decisions >= max_decisions:
+                break
+            _, (_, r, terminated, truncated, info) = wrapper.search_step()
+            ret += r
+            length += info["chunk_steps"]
+            decisions += 1
+            info_success = info_success or info["chunk_success"]
+        ep = Episode(int(seed), False, ret, length, decisions, terminated, truncated,
+                     {"info_success": info_success, "samples": len(wrapper.dataset) - start})
+        ep.success = bool(is_success(ep))
+        if out is not None and len(wrapper.dataset) > start:
+            if writer is None:
+                writer = DatasetWriter(out, info=wrapper.dataset.info, append=True)
+            writer.write(wrapper.dataset[start:]._samples)
+        episodes.append(ep)
+        if on_episode is not None:
+            on_episode(ep)
+        done = sum(e.success for e in episodes)
+        bar.set_postfix(success=f"{done}/{len(episodes)}", samples=len(wrapper.dataset),
+                        steps_per_s=f"{wrapper.stats.env_steps / max(wrapper.stats.search_seconds, 1e-9):.0f}")
+    return episodes
+
