@@ -27,13 +27,15 @@ from typing import Any
 
 import gymnasium as gym
 
-from sva_gym.adapters.mujoco import SKIP as _MUJOCO_SKIP
-from sva_gym.adapters.mujoco import MujocoState, physics_of
 from sva_gym.errors import require_package
 from sva_gym.snapshot import capture_attributes, restore_attributes
 
-metaworld = require_package("metaworld", extra="metaworld")
+# Checked before the MuJoCo adapter is imported, so the hint names the right extra.
 require_package("mujoco", extra="metaworld")
+metaworld = require_package("metaworld", extra="metaworld")
+
+from sva_gym.adapters.mujoco import SKIP as _MUJOCO_SKIP  # noqa: E402
+from sva_gym.adapters.mujoco import MujocoState, physics_of  # noqa: E402
 
 __all__ = ["ADAPTER", "MetaWorldAdapter", "SeedOnReset", "make_metaworld"]
 
