@@ -1,4 +1,75 @@
-"""sva-gym: Search, Value, Act for frozen policies in Gymnasium envs."""
-from sva_gym.dataset import Sample, ValueDataset
-from sva_gym.snapshot import check_restore, restore, snapshot
-from sva_gym.wrapper import SearchWrapper
+"""sva-gym: Search, Value, Act for frozen policies in Gymnasium envs.
+
+``env + policy -> SearchWrapper -> ValueDataset -> QModel -> BestOfNPolicy -> env``
+"""
+
+from sva_gym.act import BestOfNPolicy, CandidateScores, empirical_log_frequency
+from sva_gym.dataset import DatasetInfo, DatasetWriter, Sample, ValueDataset
+from sva_gym.errors import (
+    DatasetError,
+    DependencyNotInstalled,
+    EnvError,
+    PolicyError,
+    RestoreMismatchError,
+    SnapshotUnsupportedError,
+    SvaError,
+)
+from sva_gym.metrics import pass_at_k, pass_at_k_curve, wilson_interval
+from sva_gym.policies import EpsilonGreedyPolicy, GaussianPolicy
+from sva_gym.protocols import LogProbPolicy, SamplingPolicy, StatefulEnv
+from sva_gym.qmodel import QModel, QModelConfig
+from sva_gym.rollout import Episode, run_episode
+from sva_gym.search import Transition, run_mcts
+from sva_gym.snapshot import (
+    RestoreReport,
+    Snapshot,
+    check_restore,
+    register_adapter,
+    restore,
+    snapshot,
+)
+from sva_gym.tree import Tree
+from sva_gym.wrapper import SearchResult, SearchStats, SearchWrapper, collect
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BestOfNPolicy",
+    "CandidateScores",
+    "DatasetError",
+    "DatasetInfo",
+    "DatasetWriter",
+    "DependencyNotInstalled",
+    "EnvError",
+    "Episode",
+    "EpsilonGreedyPolicy",
+    "GaussianPolicy",
+    "LogProbPolicy",
+    "PolicyError",
+    "QModel",
+    "QModelConfig",
+    "RestoreMismatchError",
+    "RestoreReport",
+    "SamplingPolicy",
+    "SearchResult",
+    "SearchStats",
+    "SearchWrapper",
+    "Snapshot",
+    "SnapshotUnsupportedError",
+    "StatefulEnv",
+    "SvaError",
+    "Transition",
+    "Tree",
+    "ValueDataset",
+    "check_restore",
+    "collect",
+    "empirical_log_frequency",
+    "pass_at_k",
+    "pass_at_k_curve",
+    "register_adapter",
+    "restore",
+    "run_episode",
+    "run_mcts",
+    "snapshot",
+    "wilson_interval",
+]

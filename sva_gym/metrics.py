@@ -1,0 +1,59 @@
+"""pass@k and confidence intervals for success rates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["pass_at_k", "pass_at_k_curve", "wilson_interval"]
+
+
+def pass_at_k(n: int, c: int, k: int) -> float:
+    """Unbiased pass@k from ``n`` rollouts with ``c`` successes: ``1 - C(n-c, k) / C(n, k)``.
+
+    Computed as ``1 - prod_{i=n-c+1}^{n} (1 - k / i)``, which is exact for the edge
+    cases (``c = 0`` gives 0, ``k > n - c`` gives 1) and stable for large ``n``.
+
+    >>> pass_at_k(10, 0, 3), pass_at_k(10, 10, 1), pass_at_k(10, 8, 3)
+    (0.0, 1.0, 1.0)
+    >>> round(pass_at_k(4, 1, 2), 6)
+    0.5
+    """
+    for name, v in (("n", n), ("c", c), ("k", k)):
+        if not isinstance(v, int | np.integer) or v < 0:
+            raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+    if c > n:
+        raise ValueError(f"c (successes) must be <= n (rollouts), got c={c}, n={n}")
+    if not 1 <= k <= n:
+        raise ValueError(f"k must be in [1, n={n}], got {k}")
+    if c == 0:
+        return 0.0
+    if n - c < k:
+        return 1.0
+    i = np.arange(n - c + 1, n + 1, dtype=np.float64)
+    return float(1.0 - np.exp(np.log1p(-k / i).sum()))
+
+
+def pass_at_k_curve(n: int, c: int, ks: list[int] | None = None) -> dict[int, float]:
+    """pass@k for ``k`` = 1, 2, 4, ... up to ``n`` (or the given ``ks``)."""
+    if ks is None:
+        ks = [2**j for j in range(int(math.log2(max(n, 1))) + 1)]
+    return {k: pass_at_k(n, c, k) for k in ks}
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval for a success rate (95% for ``z = 1.96``).
+
+    >>> tuple(round(x, 4) for x in wilson_interval(5, 10))
+    (0.2366, 0.7634)
+    """
+    if n <= 0:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, n={n}], got {successes}")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)

@@ -1,0 +1,368 @@
+"""``QModel``: a light Q-value ensemble distilled from searched samples.
+
+``Q(s, a)`` is a backbone over the (normalised) observation and candidate
+action followed by an ensemble of ``num_heads`` value heads, each
+``Dropout(0.1) -> Linear(d, 512) -> GELU -> Linear(512, 1)``. Targets are
+normalised by the training set's mean and std; the loss is Smooth-L1 between
+the ensemble mean and the target, plus each head's Smooth-L1 under its own
+Poisson bootstrap weights, which keeps the heads diverse so that their spread
+means something. ``predict`` scores all candidates of one state in one batch and
+returns the ensemble mean and std in target (reward) units.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sva_gym.dataset import DatasetInfo, ValueDataset
+from sva_gym.errors import DatasetError, require_package
+
+__all__ = ["QModel", "QModelConfig"]
+
+FORMAT = "sva-gym/qmodel"
+FORMAT_VERSION = 1
+
+
+def _torch():
+    return require_package("torch", extra="dev", package="torch==2.13.0")
+
+
+@dataclass
+class QModelConfig:
+    """Hyperparameters of :class:`QModel`; every field has a working default.
+
+    The MLP defaults suit vector observations on a CPU; the paper's transformer
+    settings (lr 1e-4, batch 8, 5 epochs) are for the transformer backbone.
+    """
+
+    backbone: str = "mlp"
+    hidden: int = 256  # backbone width
+    layers: int = 2  # backbone depth
+    num_heads: int = 5  # ensemble size B
+    head_hidden: int = 512
+    dropout: float = 0.1
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    batch_size: int = 256
+    epochs: int = 40
+    val_fraction: float = 0.1  # share of episodes held out for checkpoint selection
+    patience: int = 10  # epochs without validation improvement before stopping
+    grad_clip: float = 1.0
+    bootstrap: bool = True
+    head_loss_weight: float = 1.0
+    seed: int = 0
+
+
+def _build_network(cfg: QModelConfig, in_dim: int):
+    torch = _torch()
+    nn = torch.nn
+
+    class Ensemble(nn.Module):
+        """B value heads over one feature vector, with named reductions."""
+
+        def __init__(self, d: int):
+            super().__init__()
+            self.heads = nn.ModuleList(
+                nn.Sequential(
+                    nn.Dropout(cfg.dropout), nn.Linear(d, cfg.head_hidden), nn.GELU(),
+                    nn.Linear(cfg.head_hidden, 1),
+                )
+                for _ in range(cfg.num_heads)
+            )
+
+        def forward(self, features):  # [N, d] -> [N, B]
+            return torch.cat([h(features) for h in self.heads], dim=-1)
+
+        @staticmethod
+        def mean(values):  # [N, B] -> [N]
+            return values.mean(dim=-1)
+
+        @staticmethod
+        def std(values):  # [N, B] -> [N]
+            return values.std(dim=-1, unbiased=False)
+
+        @classmethod
+        def regularised(cls, values, lambda_u: float):  # mu - lambda_u * sigma
+            return cls.mean(values) - lambda_u * cls.std(values)
+
+    class QNetwork(nn.Module):
+        def __init__(self):
+            super().__init__()
+            if cfg.backbone != "mlp":
+                raise ValueError(f"unknown backbone {cfg.backbone!r}; expected one of 'mlp'")
+            mods, d = [], in_dim
+            for _ in range(cfg.layers):
+                mods += [nn.Linear(d, cfg.hidden), nn.GELU()]
+                d = cfg.hidden
+            self.backbone = nn.Sequential(*mods)
+            self.ensemble = Ensemble(d)
+
+        def forward(self, x):  # [N, in_dim] -> [N, B]
+            return self.ensemble(self.backbone(x))
+
+    return QNetwork()
+
+
+class QModel:
+    """An ensemble Q-model ``Q(s, a)`` trained on a :class:`ValueDataset`.
+
+    >>> import numpy as np, sva_gym
+    >>> ds = sva_gym.ValueDataset(
+    ...     sva_gym.Sample(obs=np.array([x]), action=np.array([a]), target=float(a * x), episode=i)
+    ...     for i, (x, a) in enumerate((x, a) for x in np.linspace(-1, 1, 40) for a in (-1.0, 1.0)))
+    >>> q = sva_gym.QModel(epochs=5, progress=False).fit(ds)
+    >>> mean, std = q.predict(np.array([0.5]), np.array([[-1.0], [1.0]]))
+    >>> mean.shape, std.shape
+    ((2,), (2,))
+
+    Args:
+        progress: show a progress bar while fitting.
+        **hyperparameters: fields of :class:`QModelConfig`.
+    """
+
+    def __init__(self, *, progress: bool = True, **hyperparameters: Any):
+        known = QModelConfig.__dataclass_fields__
+        unknown = sorted(set(hyperparameters) - set(known))
+        if unknown:
+            raise TypeError(f"unknown QModel hyperparameters {unknown}; expected some of {sorted(known)}")
+        self.config = QModelConfig(**hyperparameters)
+        if self.config.num_heads < 1:
+            raise ValueError(f"num_heads must be >= 1, got {self.config.num_heads}")
+        self.progress = progress
+        self.info: DatasetInfo | None = None
+        self.net = None
+        self.norm: dict[str, np.ndarray] = {}
+        self.history: list[dict[str, float]] = []
+
+    # -- features -------------------------------------------------------------------
+    def _action_dim(self) -> int:
+        size = int(np.prod(self.info.action_shape, dtype=np.int64))
+        return size * self.info.discrete_n if self.info.discrete_n else size
+
+    def _features(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``[N, in_dim]`` float32 inputs from ``[N, *obs_shape]`` and ``[N, *action_shape]``."""
+        n = len(actions)
+        o = (obs.reshape(n, -1) - self.norm["obs_mean"]) / self.norm["obs_std"]
+        a = actions.reshape(n, -1)
+        if self.info.discrete_n:
+            idx = a.astype(np.int64)
+            if (idx < 0).any() or (idx >= self.info.discrete_n).any() or (idx != a).any():
+                raise ValueError(
+                    f"discrete candidates must be integers in [0, {self.info.discrete_n}), "
+                    f"got values {np.unique(a)[:5]}"
+                )
+            a = np.eye(self.info.discrete_n)[idx].reshape(n, -1)
+        else:
+            a = (a - self.norm["act_mean"]) / self.norm["act_std"]
+        return np.concatenate([o, a], axis=1).astype(np.float32)
+
+    def _check(self, what: str, got: tuple[int, ...], expected: tuple[int, ...]) -> None:
+        if got != expected:
+            raise ValueError(
+                f"this QModel was trained on {what} of shape {expected}, got {got}; "
+                "use the model trained for this env and policy (or retrain it)"
+            )
+
+    # -- training ---------------------------------------------------------------------
+    def fit(self, dataset: ValueDataset, val_dataset: ValueDataset | None = None) -> QModel:
+        """Train on ``dataset`` (input sizes come from it); returns ``self``.
+
+        A share ``val_fraction`` of its episodes (or ``val_dataset``) picks the
+        best epoch; the weights of that epoch are kept.
+        """
+        torch = _torch()
+        if not isinstance(dataset, ValueDataset):
+            raise TypeError(f"fit expects a sva_gym.ValueDataset, got {type(dataset).__name__}")
+        if len(dataset) == 0:
+            raise DatasetError(
+                "cannot fit a QModel on an empty dataset; collect samples with "
+                "SearchWrapper(..., dataset=ds).collect(seeds) first"
+            )
+        cfg = self.config
+        if self.info is not None and self.info != dataset.info:
+            raise DatasetError(f"this QModel was built for {self.info}, the dataset has {dataset.info}")
+        self.info = dataset.info
+        if val_dataset is None and cfg.val_fraction > 0:
+            groups = dataset.groups("episode")
+            if len(groups) >= 2:
+                train, val = dataset.split(
+                    "episode", (1 - cfg.val_fraction, cfg.val_fraction), shuffle=True, seed=cfg.seed
+                )
+                if len(val) == 0 or len(train) == 0:
+                    train, val = dataset, None
+            else:
+                rng = np.random.default_rng(cfg.seed)
+                mask = rng.random(len(dataset)) < cfg.val_fraction
+                train, val = (dataset[~mask], dataset[mask]) if 0 < mask.sum() < len(mask) else (dataset, None)
+        else:
+            train, val = dataset, val_dataset
+        obs, act, tgt = train.obs_array(), train.action_array(), train.targets()
+        n = len(tgt)
+        flat_o = obs.reshape(n, -1)
+        flat_a = act.reshape(n, -1)
+        t_mean, t_std = train.target_stats()
+        self.norm = {
+            "obs_mean": flat_o.mean(0), "obs_std": np.maximum(flat_o.std(0), 1e-6),
+            "act_mean": flat_a.mean(0), "act_std": np.maximum(flat_a.std(0), 1e-6),
+            "target_mean": np.array(t_mean), "target_std": np.array(t_std),
+        }
+        x = torch.from_numpy(self._features(obs, act))
+        y = torch.from_numpy(((tgt - t_mean) / t_std).astype(np.float32))
+        if val is not None and len(val):
+            xv = torch.from_numpy(self._features(val.obs_array(), val.action_array()))
+            yv = torch.from_numpy(((val.targets() - t_mean) / t_std).astype(np.float32))
+        else:
+            xv = yv = None
+        gen = torch.Generator().manual_seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        self.net = _build_network(cfg, x.shape[1])
+        boot_rng = np.random.default_rng(cfg.seed)
+        weights = torch.from_numpy(
+            boot_rng.poisson(1.0, size=(n, cfg.num_heads)).astype(np.float32)
+            if cfg.bootstrap else np.ones((n, cfg.num_heads), np.float32)
+        )
+        opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        loss_fn = torch.nn.SmoothL1Loss(reduction="none")
+        best, best_state, stale = math.inf, None, 0
+        self.history = []
+        from tqdm.auto import tqdm
+
+        bar = tqdm(range(cfg.epochs), desc="fit QModel", unit="epoch", disable=not self.progress)
+        for epoch in bar:
+            self.net.train()
+            perm = torch.randperm(n, generator=gen)
+            total = 0.0
+            for start in range(0, n, cfg.batch_size):
+                idx = perm[start : start + cfg.batch_size]
+                heads = self.net(x[idx])  # [b, B]
+                target = y[idx]
+                loss = loss_fn(heads.mean(-1), target).mean()
+                if cfg.head_loss_weight > 0:
+                    w = weights[idx]
+                    per_head = loss_fn(heads, target[:, None].expand_as(heads))
+                    loss = loss + cfg.head_loss_weight * (per_head * w).sum() / w.sum().clamp_min(1.0)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
+                opt.step()
+                total += loss.item() * len(idx)
+            record = {"epoch": epoch, "train_loss": total / n}
+            if xv is not None:
+                self.net.eval()
+                with torch.no_grad():
+                    record["val_loss"] = float(loss_fn(self.net(xv).mean(-1), yv).mean())
+                metric = record["val_loss"]
+            else:
+                metric = record["train_loss"]
+            self.history.append(record)
+            bar.set_postfix({k: f"{v:.4f}" for k, v in record.items() if k != "epoch"})
+            if metric < best - 1e-6:
+                best, best_state, stale = metric, copy.deepcopy(self.net.state_dict()), 0
+            else:
+                stale += 1
+                if stale >= cfg.patience:
+                    break
+        if best_state is not None:
+            self.net.load_state_dict(best_state)
+        self.net.eval()
+        return self
+
+    # -- inference ----------------------------------------------------------------------
+    def _require_fitted(self) -> None:
+        if self.net is None:
+            raise RuntimeError("this QModel is not fitted; call fit(dataset) or QModel.load(path)")
+
+    def predict_heads(self, obs: Any, candidates: Any) -> np.ndarray:
+        """``[B, N]`` per-head Q-values (target units) of ``N`` candidates in one state."""
+        self._require_fitted()
+        obs = np.asarray(obs, np.float64)
+        cands = np.asarray(candidates, np.float64)
+        self._check("observations", obs.shape, self.info.obs_shape)
+        self._check("candidates", cands.shape[1:], self.info.action_shape)
+        obs_b = np.broadcast_to(obs, (len(cands), *obs.shape))
+        return self._heads(obs_b, cands)
+
+    def _heads(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        torch = _torch()
+        x = torch.from_numpy(self._features(obs, actions))
+        with torch.no_grad():
+            h = self.net(x).double().numpy()
+        return (h * float(self.norm["target_std"]) + float(self.norm["target_mean"])).T
+
+    def predict(self, obs: Any, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Ensemble ``(mean [N], std [N])`` of ``N`` candidates in one state, in one batch.
+
+        Args:
+            obs: one observation, ``[*obs_shape]``.
+            candidates: ``[N, *action_shape]``.
+        """
+        h = self.predict_heads(obs, candidates)
+        return h.mean(0), h.std(0)
+
+    def predict_batch(self, obs: Any, actions: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Ensemble ``(mean [N], std [N])`` for ``N`` (observation, action) pairs."""
+        self._require_fitted()
+        obs = np.asarray(obs, np.float64)
+        actions = np.asarray(actions, np.float64)
+        self._check("observations", obs.shape[1:], self.info.obs_shape)
+        self._check("actions", actions.shape[1:], self.info.action_shape)
+        h = self._heads(obs, actions)
+        return h.mean(0), h.std(0)
+
+    # -- storage --------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model (config, weights, normalisation, input shapes) to one file."""
+        torch = _torch()
+        self._require_fitted()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "config": asdict(self.config),
+            "info": self.info.to_json(),
+            "norm": {k: torch.from_numpy(np.asarray(v, np.float64)) for k, v in self.norm.items()},
+            "state_dict": self.net.state_dict(),
+            "history": self.history,
+        }
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, progress: bool = True) -> QModel:
+        """Read a model written by :meth:`save`."""
+        torch = _torch()
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no QModel file at {path}")
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+            raise DatasetError(f"{path} is not an sva-gym QModel file")
+        if payload.get("version") != FORMAT_VERSION:
+            raise DatasetError(
+                f"{path}: QModel format version {payload.get('version')}, this sva-gym reads "
+                f"{FORMAT_VERSION}"
+            )
+        model = cls(progress=progress, **payload["config"])
+        model.info = DatasetInfo.from_json(payload["info"])
+        model.norm = {k: v.numpy() for k, v in payload["norm"].items()}
+        in_dim = int(np.prod(model.info.obs_shape, dtype=np.int64)) + model._action_dim()
+        model.net = _build_network(model.config, in_dim)
+        model.net.load_state_dict(payload["state_dict"])
+        model.net.eval()
+        model.history = payload.get("history", [])
+        return model
+
+    def __repr__(self) -> str:
+        state = f"fitted on {self.info}" if self.net is not None else "not fitted"
+        return f"QModel({self.config.backbone}, heads={self.config.num_heads}, {state})"

@@ -1,0 +1,44 @@
+from math import comb
+
+import pytest
+
+from sva_gym.metrics import pass_at_k, pass_at_k_curve, wilson_interval
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 12])
+def test_pass_at_k_matches_the_binomial_formula(n):
+    for c in range(n + 1):
+        for k in range(1, n + 1):
+            want = 1 - comb(n - c, k) / comb(n, k)
+            assert pass_at_k(n, c, k) == pytest.approx(want, abs=1e-12)
+
+
+def test_edge_cases_are_exact():
+    assert pass_at_k(20, 0, 5) == 0.0
+    assert pass_at_k(20, 20, 1) == 1.0
+    assert pass_at_k(20, 17, 4) == 1.0  # k > n - c
+    assert pass_at_k(20, 5, 1) == 0.25
+
+
+def test_stable_for_hundreds_of_rollouts():
+    want = 1 - comb(500, 64) / comb(800, 64)  # exact integers, then one division
+    assert pass_at_k(800, 300, 64) == pytest.approx(want, rel=1e-12)
+    assert 0.0 < pass_at_k(1000, 1, 1) == pytest.approx(1e-3, rel=1e-12)
+
+
+def test_curve_and_errors():
+    assert list(pass_at_k_curve(16, 4)) == [1, 2, 4, 8, 16]
+    with pytest.raises(ValueError, match=r"k must be in \[1, n=4\], got 5"):
+        pass_at_k(4, 1, 5)
+    with pytest.raises(ValueError, match="c \\(successes\\) must be <= n \\(rollouts\\), got c=5, n=4"):
+        pass_at_k(4, 5, 1)
+    with pytest.raises(ValueError, match="n must be a non-negative integer, got -1"):
+        pass_at_k(-1, 0, 1)
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(0, 20)
+    assert lo == 0.0 and 0.15 < hi < 0.17
+    assert wilson_interval(20, 20)[1] == 1.0
+    with pytest.raises(ValueError, match=r"successes must be in \[0, n=3\], got 4"):
+        wilson_interval(4, 3)
