@@ -23,8 +23,16 @@ search_seeds, eval_seeds = seeds[:30], seeds[30:]  # 3:2, held-out seeds never s
 
 # 1. Search: MCTS over the policy's own samples, every visited edge becomes a sample.
 dataset = sva_gym.ValueDataset()
-searcher = sva_gym.SearchWrapper(make_env(), policy, num_candidates=16, num_simulations=16,
-                                 rollout_depth=10, gamma=0.99, c_puct=2.0, dataset=dataset)
+searcher = sva_gym.SearchWrapper(
+    make_env(),
+    policy,
+    num_candidates=16,
+    num_simulations=16,
+    rollout_depth=10,
+    gamma=0.99,
+    c_puct=2.0,
+    dataset=dataset,
+)
 searcher.collect(search_seeds, success="survive")
 
 # 2. Value: distil the search into a Q-value ensemble.

@@ -43,7 +43,7 @@ class QModelConfig:
     """
 
     backbone: str = "mlp"
-    hidden: int = 256  # backbone width
+    hidden: int = 128  # backbone width
     layers: int = 2  # backbone depth
     num_heads: int = 5  # ensemble size B
     head_hidden: int = 512
@@ -51,13 +51,30 @@ class QModelConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     batch_size: int = 256
-    epochs: int = 40
+    epochs: int = 20
     val_fraction: float = 0.1  # share of episodes held out for checkpoint selection
     patience: int = 10  # epochs without validation improvement before stopping
     grad_clip: float = 1.0
     bootstrap: bool = True
     head_loss_weight: float = 1.0
     seed: int = 0
+    num_threads: int = 1  # torch CPU threads while fitting/predicting; small MLPs run best on 1
+
+
+class _threads:
+    """Run torch with ``n`` CPU threads inside the block, then restore the previous count."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def __enter__(self):
+        torch = _torch()
+        self.prev = torch.get_num_threads()
+        if self.n > 0:
+            torch.set_num_threads(self.n)
+
+    def __exit__(self, *exc):
+        _torch().set_num_threads(self.prev)
 
 
 def _build_network(cfg: QModelConfig, in_dim: int):
@@ -177,6 +194,10 @@ class QModel:
         A share ``val_fraction`` of its episodes (or ``val_dataset``) picks the
         best epoch; the weights of that epoch are kept.
         """
+        with _threads(self.config.num_threads):
+            return self._fit(dataset, val_dataset)
+
+    def _fit(self, dataset: ValueDataset, val_dataset: ValueDataset | None) -> QModel:
         torch = _torch()
         if not isinstance(dataset, ValueDataset):
             raise TypeError(f"fit expects a sva_gym.ValueDataset, got {type(dataset).__name__}")
@@ -293,7 +314,7 @@ class QModel:
     def _heads(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         torch = _torch()
         x = torch.from_numpy(self._features(obs, actions))
-        with torch.no_grad():
+        with _threads(self.config.num_threads), torch.no_grad():
             h = self.net(x).double().numpy()
         return (h * float(self.norm["target_std"]) + float(self.norm["target_mean"])).T
 

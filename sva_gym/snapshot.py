@@ -199,6 +199,14 @@ _WRAPPER_SKIP = frozenset({"env", "_cached_spec", "spec", "metadata", "render_mo
 _NOT_PLAIN = object()
 
 
+@dataclass(frozen=True)
+class _RngState:
+    """The state of a ``np.random.Generator``, restored into the live generator in place."""
+
+    bit_generator: type
+    state: dict[str, Any]
+
+
 def _copy_plain(value: Any, depth: int = 0) -> Any:
     """A deep copy of ``value`` if it is plain data, else ``_NOT_PLAIN`` (one pass, no deepcopy)."""
     if isinstance(value, _SCALARS):
@@ -207,21 +215,25 @@ def _copy_plain(value: Any, depth: int = 0) -> Any:
         return value.copy() if value.dtype != object else _NOT_PLAIN
     if depth > 4:
         return _NOT_PLAIN
-    if isinstance(value, tuple | list | collections.deque | set | frozenset):
+    kind = type(value)
+    if kind in (tuple, list, set, frozenset):  # exact types: namedtuples and subclasses are objects
+        items = [_copy_plain(v, depth + 1) for v in value]
+        return _NOT_PLAIN if any(v is _NOT_PLAIN for v in items) else kind(items)
+    if kind is collections.deque:
         items = [_copy_plain(v, depth + 1) for v in value]
         if any(v is _NOT_PLAIN for v in items):
             return _NOT_PLAIN
-        if isinstance(value, collections.deque):
-            return collections.deque(items, maxlen=value.maxlen)
-        return type(value)(items) if type(value) in (tuple, list, set, frozenset) else _NOT_PLAIN
-    if isinstance(value, dict):
+        return collections.deque(items, maxlen=value.maxlen)
+    if isinstance(value, np.random.Generator):  # e.g. a wrapper's own generator
+        return _RngState(type(value.bit_generator), value.bit_generator.state)
+    if kind is dict:
         out = {}
         for k, v in value.items():
             c = _copy_plain(v, depth + 1)
             if c is _NOT_PLAIN or not isinstance(k, _SCALARS):
                 return _NOT_PLAIN
             out[k] = c
-        return out if type(value) is dict else _NOT_PLAIN
+        return out
     return _NOT_PLAIN
 
 
@@ -251,6 +263,12 @@ def restore_attributes(obj: Any, saved: Mapping[str, Any]) -> None:
     current = vars(obj)
     for k, v in saved.items():
         cur = current.get(k)
+        if isinstance(v, _RngState):
+            if not isinstance(cur, np.random.Generator):
+                cur = np.random.Generator(v.bit_generator())
+                setattr(obj, k, cur)
+            cur.bit_generator.state = v.state
+            continue
         if (
             isinstance(v, np.ndarray)
             and isinstance(cur, np.ndarray)

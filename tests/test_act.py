@@ -1,0 +1,85 @@
+"""BestOfNPolicy: every score term, and Q beats prior when it should."""
+
+import numpy as np
+import pytest
+
+import sva_gym
+
+
+class FixedProposer:
+    """Fifteen copies of action 0 and a single action 1: action 1 has the low prior."""
+
+    def sample(self, obs, n):
+        return np.array([0] * (n - 1) + [1])
+
+
+class TableQ:
+    """Q(s, a) from a table; std from another table."""
+
+    def __init__(self, mean, std):
+        self.mean, self.std = np.asarray(mean, float), np.asarray(std, float)
+        self.calls = 0
+
+    def predict(self, obs, candidates):
+        self.calls += 1
+        idx = np.asarray(candidates, int)
+        return self.mean[idx], self.std[idx]
+
+
+def test_low_prior_high_q_beats_high_prior_low_q():
+    q = TableQ(mean=[0.0, 1.0], std=[0.0, 0.0])
+    pi = sva_gym.BestOfNPolicy(FixedProposer(), q, n=16, lambda_u=0.1, lambda_p=0.1)
+    assert int(pi.act(None)) == 1
+    assert q.calls == 1  # one batched call for all 16 candidates
+
+
+def test_every_term_of_the_score():
+    q = TableQ(mean=[0.0, 1.0], std=[0.5, 2.0])
+    pi = sva_gym.BestOfNPolicy(FixedProposer(), q, n=16, lambda_u=0.25, lambda_p=0.5)
+    cands = FixedProposer().sample(None, 16)
+    s = pi.score(None, cands)
+    np.testing.assert_array_equal(s.mean, [0.0] * 15 + [1.0])
+    np.testing.assert_array_equal(s.std, [0.5] * 15 + [2.0])
+    np.testing.assert_allclose(s.log_p, [np.log(15 / 16)] * 15 + [np.log(1 / 16)], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(s.total, s.mean - 0.25 * s.std + 0.5 * s.log_p, rtol=0, atol=0)
+    # here the uncertainty penalty and the agreement bonus outweigh the Q gap
+    assert s.best == 0 and int(pi.act(None)) == 0
+
+
+def test_it_is_itself_a_policy_and_can_be_searched():
+    q = TableQ(mean=[0.0, 1.0], std=[0.0, 0.0])
+    pi = sva_gym.BestOfNPolicy(FixedProposer(), q, n=4, lambda_p=0.0)
+    out = pi.sample(None, 3)
+    # 12 proposals in 3 groups of 4: only the last group contains action 1
+    assert out.tolist() == [0, 0, 1] and q.calls == 1
+    env = sva_gym.SearchWrapper(sva_gym.envs.BanditEnv([0.0, 1.0]), pi, num_candidates=2,
+                                num_simulations=2, rollout_depth=0)
+    env.reset(seed=0)
+    assert int(env.search().action) == 1
+
+
+def test_real_qmodel_in_the_loop(tmp_path):
+    samples = [sva_gym.Sample(obs=np.array([0.0]), action=np.array(a), target=float(a), episode=i)
+               for i in range(40) for a in (0, 1)]
+    ds = sva_gym.ValueDataset(samples, info=sva_gym.DatasetInfo((1,), (), discrete_n=2))
+    q = sva_gym.QModel(epochs=30, progress=False).fit(ds)
+    assert int(sva_gym.BestOfNPolicy(FixedProposer(), q, n=16).act(np.array([0.0]))) == 1
+
+
+def test_bad_arguments():
+    q = TableQ([0, 1], [0, 0])
+    with pytest.raises(ValueError, match="n must be an integer >= 1, got 0"):
+        sva_gym.BestOfNPolicy(FixedProposer(), q, n=0)
+    with pytest.raises(ValueError, match="lambda_u and lambda_p must be >= 0"):
+        sva_gym.BestOfNPolicy(FixedProposer(), q, lambda_u=-1)
+    with pytest.raises(TypeError, match=r"q_model of type object has no predict\(obs, candidates\)"):
+        sva_gym.BestOfNPolicy(FixedProposer(), object())
+    with pytest.raises(sva_gym.PolicyError, match="has no method sample"):
+        sva_gym.BestOfNPolicy(object(), q)
+
+    class Short:
+        def sample(self, obs, n):
+            return np.zeros(n - 1, int)
+
+    with pytest.raises(sva_gym.PolicyError, match="returned 15 candidates; expected 16"):
+        sva_gym.BestOfNPolicy(Short(), q).act(None)

@@ -1,0 +1,97 @@
+"""QModel: learns a known function, round-trips through a file, refuses wrong shapes."""
+
+import numpy as np
+import pytest
+
+import sva_gym
+from sva_gym.dataset import DatasetInfo
+
+
+def known_function_dataset(n=600, seed=0):
+    # Q(s, a) = s0 * a0 - 0.5 * s1**2 + a1 : smooth, and the action matters
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1, 1, (n, 2))
+    act = rng.uniform(-1, 1, (n, 2))
+    y = obs[:, 0] * act[:, 0] - 0.5 * obs[:, 1] ** 2 + act[:, 1]
+    return sva_gym.ValueDataset(
+        sva_gym.Sample(obs=o, action=a, target=float(t), episode=i // 10)
+        for i, (o, a, t) in enumerate(zip(obs, act, y, strict=True))
+    ), obs, act, y
+
+
+def test_learns_a_known_function():
+    ds, *_ = known_function_dataset()
+    q = sva_gym.QModel(epochs=150, patience=150, progress=False, seed=0).fit(ds)
+    _, obs, act, y = known_function_dataset(200, seed=1)  # fresh points
+    mean, std = q.predict_batch(obs, act)
+    assert np.sqrt(np.mean((mean - y) ** 2)) < 0.1 * y.std()
+    assert (std > 0).all()  # the heads disagree a little: bootstrap + dropout keep them diverse
+    # one state, many candidates, one batch: the best candidate is the one the function says
+    cands = np.array([[-1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.0, 0.0]])
+    m, _ = q.predict(np.array([0.9, 0.0]), cands)
+    assert int(np.argmax(m)) == 1
+    assert q.history and q.history[-1]["epoch"] >= 1 and "val_loss" in q.history[0]
+
+
+def test_discrete_actions_are_one_hot_and_ranked():
+    rng = np.random.default_rng(0)
+    samples = []
+    for i in range(400):
+        o = rng.uniform(-1, 1, 1)
+        a = int(rng.integers(0, 3))
+        samples.append(sva_gym.Sample(obs=o, action=np.array(a), target=float([0.0, 1.0, -1.0][a] * o[0]),
+                                      episode=i // 8))
+    ds = sva_gym.ValueDataset(samples, info=DatasetInfo((1,), (), discrete_n=3))
+    q = sva_gym.QModel(epochs=80, progress=False).fit(ds)
+    m_pos, _ = q.predict(np.array([0.8]), np.array([0, 1, 2]))
+    m_neg, _ = q.predict(np.array([-0.8]), np.array([0, 1, 2]))
+    assert int(np.argmax(m_pos)) == 1 and int(np.argmax(m_neg)) == 2
+    with pytest.raises(ValueError, match=r"discrete candidates must be integers in \[0, 3\)"):
+        q.predict(np.array([0.1]), np.array([0, 3]))
+
+
+def test_save_load_round_trip_is_exact(tmp_path):
+    ds, obs, act, _ = known_function_dataset(200)
+    q = sva_gym.QModel(epochs=3, progress=False).fit(ds)
+    path = q.save(tmp_path / "q.pt")
+    back = sva_gym.QModel.load(path)
+    for a, b in zip(q.predict_batch(obs, act), back.predict_batch(obs, act), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert back.config == q.config and back.info == q.info
+
+
+def test_wrong_shapes_fail_with_a_clear_message(tmp_path):
+    ds, *_ = known_function_dataset(100)
+    q = sva_gym.QModel(epochs=1, progress=False).fit(ds)
+    q = sva_gym.QModel.load(q.save(tmp_path / "q.pt"))
+    with pytest.raises(ValueError, match=r"trained on observations of shape \(2,\), got \(5,\)"):
+        q.predict(np.zeros(5), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"trained on candidates of shape \(2,\), got \(4,\)"):
+        q.predict(np.zeros(2), np.zeros((3, 4)))
+
+
+def test_fit_errors(tmp_path):
+    with pytest.raises(sva_gym.DatasetError, match="cannot fit a QModel on an empty dataset"):
+        sva_gym.QModel(progress=False).fit(sva_gym.ValueDataset())
+    with pytest.raises(TypeError, match="fit expects a sva_gym.ValueDataset, got list"):
+        sva_gym.QModel(progress=False).fit([])
+    with pytest.raises(TypeError, match=r"unknown QModel hyperparameters \['heads'\]"):
+        sva_gym.QModel(heads=3)
+    with pytest.raises(RuntimeError, match="this QModel is not fitted"):
+        sva_gym.QModel().predict(np.zeros(2), np.zeros((1, 2)))
+    with pytest.raises(FileNotFoundError, match="no QModel file at"):
+        sva_gym.QModel.load(tmp_path / "missing.pt")
+    (tmp_path / "bad.pt").write_bytes(b"junk")
+    with pytest.raises(Exception):  # noqa: B017 - torch's own unpickling error
+        sva_gym.QModel.load(tmp_path / "bad.pt")
+
+
+def test_ensemble_has_the_paper_heads():
+    ds, *_ = known_function_dataset(50)
+    q = sva_gym.QModel(epochs=1, progress=False).fit(ds)
+    heads = q.net.ensemble.heads
+    assert len(heads) == 5
+    kinds = [type(m).__name__ for m in heads[0]]
+    assert kinds == ["Dropout", "Linear", "GELU", "Linear"]
+    assert heads[0][1].out_features == 512 and heads[0][3].out_features == 1
+    assert heads[0][0].p == 0.1
