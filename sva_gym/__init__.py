@@ -3,6 +3,7 @@
 ``env + policy -> SearchWrapper -> ValueDataset -> QModel -> BestOfNPolicy -> env``
 """
 
+from sva_gym import envs
 from sva_gym.act import BestOfNPolicy, CandidateScores, empirical_log_frequency
 from sva_gym.dataset import DatasetInfo, DatasetWriter, Sample, ValueDataset
 from sva_gym.errors import (
@@ -50,6 +51,7 @@ __all__ = [
     "QModelConfig",
     "RestoreMismatchError",
     "RestoreReport",
+    "Sample",
     "SamplingPolicy",
     "SearchResult",
     "SearchStats",
@@ -64,6 +66,7 @@ __all__ = [
     "check_restore",
     "collect",
     "empirical_log_frequency",
+    "envs",
     "pass_at_k",
     "pass_at_k_curve",
     "register_adapter",

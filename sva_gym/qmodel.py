@@ -56,6 +56,8 @@ class QModelConfig:
     patience: int = 10  # epochs without validation improvement before stopping
     grad_clip: float = 1.0
     bootstrap: bool = True
+    min_visits: int = 1  # train on edges visited at least this often (1 = every visited edge)
+    weight_by_visits: bool = False  # weight each sample's loss by its visit count
     head_loss_weight: float = 1.0
     seed: int = 0
     num_threads: int = 1  # torch CPU threads while fitting/predicting; small MLPs run best on 1
@@ -210,6 +212,14 @@ class QModel:
         if self.info is not None and self.info != dataset.info:
             raise DatasetError(f"this QModel was built for {self.info}, the dataset has {dataset.info}")
         self.info = dataset.info
+        if cfg.min_visits > 1:
+            kept = dataset.filter(lambda s: s.visits >= cfg.min_visits)
+            if len(kept) == 0:
+                raise DatasetError(
+                    f"no sample has visits >= min_visits={cfg.min_visits} (of {len(dataset)}); "
+                    "lower min_visits or search with more simulations"
+                )
+            dataset = kept
         if val_dataset is None and cfg.val_fraction > 0:
             groups = dataset.groups("episode")
             if len(groups) >= 2:
@@ -249,6 +259,10 @@ class QModel:
             boot_rng.poisson(1.0, size=(n, cfg.num_heads)).astype(np.float32)
             if cfg.bootstrap else np.ones((n, cfg.num_heads), np.float32)
         )
+        visits = train.column("visits").astype(np.float32)
+        sample_w = torch.from_numpy(
+            visits / visits.mean() if cfg.weight_by_visits else np.ones(n, np.float32)
+        )
         opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         loss_fn = torch.nn.SmoothL1Loss(reduction="none")
         best, best_state, stale = math.inf, None, 0
@@ -264,9 +278,10 @@ class QModel:
                 idx = perm[start : start + cfg.batch_size]
                 heads = self.net(x[idx])  # [b, B]
                 target = y[idx]
-                loss = loss_fn(heads.mean(-1), target).mean()
+                sw = sample_w[idx]
+                loss = (loss_fn(heads.mean(-1), target) * sw).mean()
                 if cfg.head_loss_weight > 0:
-                    w = weights[idx]
+                    w = weights[idx] * sw[:, None]
                     per_head = loss_fn(heads, target[:, None].expand_as(heads))
                     loss = loss + cfg.head_loss_weight * (per_head * w).sum() / w.sum().clamp_min(1.0)
                 opt.zero_grad(set_to_none=True)

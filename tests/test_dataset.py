@@ -129,7 +129,8 @@ def test_bad_samples_are_refused_before_anything_is_added():
     ds = make(3)
     good = make(1)[0]
     bad = sva_gym.Sample(obs=np.zeros(4), action=np.zeros((2, 2)), target=0.0)
-    with pytest.raises(sva_gym.DatasetError, match=r"sample 1: observation shape \(4,\) does not match the dataset's \(3,\)"):
+    msg = r"sample 1: observation shape \(4,\) does not match the dataset's \(3,\)"
+    with pytest.raises(sva_gym.DatasetError, match=msg):
         ds.extend([good, bad])
     assert len(ds) == 3
     with pytest.raises(sva_gym.DatasetError, match="non-finite target nan"):

@@ -57,7 +57,8 @@ def test_epsilon_greedy():
     [
         (lambda: sva_gym.GaussianPolicy(lambda o: 0, sigma=-1), "sigma must be >= 0"),
         (lambda: sva_gym.GaussianPolicy(lambda o: 0, chunk=0), "chunk must be an integer >= 1, got 0"),
-        (lambda: sva_gym.GaussianPolicy(lambda o: 0, noise="ou"), "unknown noise 'ou'; expected one of 'step', 'chunk'"),
+        (lambda: sva_gym.GaussianPolicy(lambda o: 0, noise="ou"),
+         "unknown noise 'ou'; expected one of 'step', 'chunk'"),
         (lambda: sva_gym.EpsilonGreedyPolicy(lambda o: 0, n_actions=2, epsilon=2), r"epsilon must be in \[0, 1\]"),
     ],
 )

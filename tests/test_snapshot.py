@@ -58,7 +58,8 @@ def test_checker_fails_loudly_on_an_incomplete_snapshot():
     assert not report.ok
     assert report.mismatch.field == "truncated"
     assert "MISMATCH" in str(report) and "truncated differs" in str(report)
-    with pytest.raises(sva_gym.RestoreMismatchError, match=r"replay step 0: truncated differs \(expected False, got True\)"):
+    msg = r"replay step 0: truncated differs \(expected False, got True\)"
+    with pytest.raises(sva_gym.RestoreMismatchError, match=msg):
         report.raise_if_failed()
     with pytest.raises(sva_gym.RestoreMismatchError, match="truncated differs"):
         sva_gym.check_restore(env, warmup=30, horizon=20, near_limit=False, strict=True)

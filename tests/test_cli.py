@@ -1,0 +1,49 @@
+"""The `sva` command: check-restore, search and train on CartPole with tiny budgets."""
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from sva_gym.cli import load_object, main, parse_seeds
+
+POLICY = "examples/cartpole_policy.py:make_policy"
+ENV = ["--env", "CartPole-v1", "--env-kwargs", '{"max_episode_steps": 30}']
+
+
+def test_check_restore_command(capsys):
+    assert main(["check-restore", "CartPole-v1", "--warmup", "5", "--horizon", "10"]) == 0
+    assert "bit-exact" in capsys.readouterr().out
+
+
+def test_search_then_train(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(__file__.rsplit("/tests/", 1)[0])
+    data, q = tmp_path / "data", tmp_path / "q.pt"
+    args = ["search", *ENV, "--policy", POLICY, "--success", "survive", "--seeds", "0:2",
+            "--num-simulations", "4", "--rollout-depth", "3", "--out", str(data), "--quiet"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "searched 2 episodes" in out and "bookkeeping" in out
+    assert len(list(data.glob("part-*.parquet"))) == 2
+    assert main(["train", "--data", str(data), "--out", str(q), "--epochs", "2", "--quiet"]) == 0
+    assert q.is_file() and "saved QModel(mlp" in capsys.readouterr().out
+    assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(q), "--quiet"]) == 2
+    assert "is not an sva-gym dataset" in capsys.readouterr().err
+
+
+def test_seeds_and_specs():
+    assert parse_seeds("3:6") == [3, 4, 5] and parse_seeds("1,9") == [1, 9]
+    with pytest.raises(argparse.ArgumentTypeError, match="seeds must look like 0:30 or 1,2,3, got 'a:b'"):
+        parse_seeds("a:b")
+    with pytest.raises(ValueError, match="expected module:attribute or file.py:attribute, got 'nope'"):
+        load_object("nope")
+    with pytest.raises(ValueError, match="sva_gym has no attribute 'Missing'"):
+        load_object("sva_gym:Missing")
+    with pytest.raises(FileNotFoundError, match="no such file 'missing.py'"):
+        load_object("missing.py:f")
+
+
+def test_console_entry_point_is_installed():
+    out = subprocess.run([sys.executable, "-m", "sva_gym.cli", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "check-restore" in out.stdout
