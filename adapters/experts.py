@@ -89,7 +89,10 @@ def _width(obs: np.ndarray, layout: dict[str, slice]) -> float:
 def _pick(eef: np.ndarray, obj: np.ndarray, width: float, *, lift_to: np.ndarray | None):
     """One memoryless pick step: above -> down -> close -> carry to ``lift_to``."""
     d = obj - eef
-    holding = width < 0.065 and np.linalg.norm(d) < 0.02
+    # Held: gripper closed past the open width, object centred under the fingers. The object
+    # sits 2-3 cm below the eef site while lifted (more when it slips), so the vertical band is
+    # wider than the horizontal one: a 3-d norm < 2 cm let go of Stack's cube A mid-lift.
+    holding = width < 0.065 and np.linalg.norm(d[:2]) < 0.02 and -0.035 < d[2] < 0.01
     if holding:
         target = lift_to if lift_to is not None else eef + np.array([0.0, 0.0, 0.1])
         return _move(target - eef, _CLOSE), True
