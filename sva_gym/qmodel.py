@@ -374,14 +374,27 @@ class QModel:
         os.replace(tmp, path)
         return path
 
+    def __new__(cls, *args: Any, **kwargs: Any):
+        # QModel(backbone="hf", model_path=...) is the transformer Q-model (sva_gym.transformer)
+        if cls is QModel and kwargs.get("backbone") == "hf":
+            from sva_gym.transformer import TransformerQModel
+
+            kwargs.pop("backbone")
+            return TransformerQModel(*args, **kwargs)
+        return super().__new__(cls)
+
     @classmethod
     def load(cls, path: str | os.PathLike, *, progress: bool = True) -> QModel:
-        """Read a model written by :meth:`save`."""
+        """Read a model written by :meth:`save` (or by a ``backbone="hf"`` model's save)."""
         torch = _torch()
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no QModel file at {path}")
         payload = torch.load(path, map_location="cpu", weights_only=True)
+        if isinstance(payload, dict) and payload.get("format") == "sva-gym/transformer-qmodel":
+            from sva_gym.transformer import TransformerQModel
+
+            return TransformerQModel._from_payload(payload, path, progress=progress)
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise DatasetError(f"{path} is not an sva-gym QModel file")
         if payload.get("version") != FORMAT_VERSION:
