@@ -19,7 +19,7 @@ import importlib.util
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -149,74 +149,138 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _evaluate(env: Any, chooser: Callable[[Any], Any], seeds: Sequence[int], success: str) -> list:
-    from sva_gym.rollout import run_episode
+def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
+    from sva_gym.bench import Settings
 
-    return [run_episode(env, chooser, seed=s, success=success) for s in seeds]
+    hp = {} if args.epochs is None else {"epochs": args.epochs}
+    return Settings(
+        seeds=tuple(args.seeds), split=args.split, val_seeds=tuple(args.val_seeds or ()),
+        num_candidates=args.num_candidates, num_simulations=args.num_simulations,
+        rollout_depth=args.rollout_depth, gamma=args.gamma, c_puct=args.c_puct,
+        max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
+        lambda_p=args.lambda_p, oracle_depth=args.oracle_depth, qmodel=hp,
+        stop_on_success=not args.no_stop_on_success, success=args.success, **fixed,
+    )
+
+
+def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
+    from sva_gym.bench import render_report, run_task
+
+    env = make_env(args.env, args.env_kwargs)
+    policy = make_policy(args.policy, env)
+    result = run_task(lambda: make_env(args.env, args.env_kwargs), policy, settings,
+                      task=args.task or args.env, log=(lambda m: None) if args.quiet else print)
+    report = {"suite": "custom", "profile": "cli", "wall_seconds": sum(result["timings"].values()),
+              "tasks": [result]}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(report, indent=1, default=float))
+    text = render_report(report, out)
+    (out / "report.md").write_text(text)
+    print(text)
+    print(f"tables -> {out / 'report.md'}, raw results -> {out / 'results.json'}, plots -> {out}")
+    return result
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from tqdm.auto import tqdm
+    from sva_gym.bench import ARMS
 
-    from sva_gym.act import BestOfNPolicy
-    from sva_gym.metrics import wilson_interval
+    arms = tuple(a for a in args.arms.split(",") if a)
+    unknown = sorted(set(arms) - set(ARMS))
+    if unknown:
+        raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
+    if args.q is None:
+        _run_pipeline(args, _pipeline_settings(args, arms=arms))
+        return 0
+    # A Q-model trained elsewhere: every given seed is held out; arms that need no other model.
+    from sva_gym.evaluate import BaseArm, BestOfNArm, OracleArm, VoteArm, evaluate_arms
     from sva_gym.qmodel import QModel
 
     env = make_env(args.env, args.env_kwargs)
     policy = make_policy(args.policy, env)
-    if callable(getattr(policy, "seed", None)):
-        policy.seed(args.policy_seed)
     q = QModel.load(args.q, progress=False)
-    sva = BestOfNPolicy(policy, q, n=args.n, lambda_u=args.lambda_u, lambda_p=args.lambda_p)
-    arms = {"base": lambda obs: policy.sample(obs, 1)[0], "sva": sva.act}
-    rows, raw = [], {}
-    for name, chooser in arms.items():
-        eps = _evaluate(env, chooser, tqdm(args.seeds, desc=name, disable=args.quiet), args.success)
-        wins = sum(e.success for e in eps)
-        lo, hi = wilson_interval(wins, len(eps))
-        rows.append((name, wins / len(eps), lo, hi, np.mean([e.length for e in eps])))
-        raw[name] = [{"seed": e.seed, "success": e.success, "return": e.episode_return,
-                      "length": e.length} for e in eps]
-    print("| arm | success | 95% CI | mean length |\n|---|---|---|---|")
-    for name, rate, lo, hi, length in rows:
-        print(f"| {name} | {rate:.2f} | [{lo:.2f}, {hi:.2f}] | {length:.1f} |")
-    if args.json:
-        Path(args.json).write_text(json.dumps(raw, indent=1))
+    build = {"base": lambda: BaseArm(policy),
+             "sva": lambda: BestOfNArm(policy, q, n=args.n, lambda_u=args.lambda_u,
+                                       lambda_p=args.lambda_p),
+             "n1": lambda: BestOfNArm(policy, q, n=1, lambda_u=args.lambda_u,
+                                      lambda_p=args.lambda_p, name="n1"),
+             "vote": lambda: VoteArm(policy, n=args.n),
+             "oracle": lambda: OracleArm(policy, n=args.n, depth=args.oracle_depth,
+                                         gamma=args.gamma)}
+    missing = [a for a in arms if a not in build]
+    if missing:
+        raise ValueError(f"arms {missing} train their own models; leave out --q to run them")
+    res = evaluate_arms(env, policy, [build[a]() for a in arms], args.seeds,
+                        success=args.success, task=args.task or args.env,
+                        max_decisions=args.max_decisions,
+                        stop_on_success=not args.no_stop_on_success, progress=not args.quiet)
+    print(res.markdown())
+    out = Path(args.out)
+    res.to_json(out / "arms.json")
+    res.plot(out / "arms.png")
+    print(f"raw episodes -> {out / 'arms.json'}, plot -> {out / 'arms.png'}")
     return 0
 
 
-def _cmd_passk(args: argparse.Namespace) -> int:
-    from tqdm.auto import tqdm
+def _cmd_scale(args: argparse.Namespace) -> int:
+    ns = tuple(int(x) for x in args.ns.split(","))
+    if not ns or min(ns) < 1:
+        raise ValueError(f"--ns must be positive integers like 1,2,4, got {args.ns!r}")
+    _run_pipeline(args, _pipeline_settings(args, arms=(), scale_ns=ns))
+    return 0
 
-    from sva_gym.metrics import pass_at_k_curve
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    if not args.val_seeds:
+        raise ValueError("calibrate needs --val-seeds for the lambda sweep (never held-out seeds)")
+    grid_u = tuple(float(x) for x in args.lambda_u_grid.split(","))
+    grid_p = tuple(float(x) for x in args.lambda_p_grid.split(","))
+    _run_pipeline(args, _pipeline_settings(
+        args, arms=(), calib_seeds=args.calib_seeds, calib_decisions=args.calib_decisions,
+        lambda_u_grid=grid_u, lambda_p_grid=grid_p))
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from sva_gym.bench import run_suite
+
+    over = {}
+    if args.seeds is not None:
+        over["seeds"] = tuple(args.seeds)
+    args.out = args.out or f"benchmarks/results/{args.suite}-{args.profile}"
+    report = run_suite(args.suite, args.profile, args.out, jobs=args.jobs,
+                       tasks=args.tasks.split(",") if args.tasks else None, **over)
+    print((Path(args.out) / "report.md").read_text())
+    print(f"suite {args.suite} ({args.profile}) in {report['wall_seconds']:.0f} s -> {args.out}")
+    return 0
+
+
+_ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "oracle")
+
+
+def _parse_split(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"split must look like 3:2, got {text!r}") from None
+    return a, b
+
+
+def _cmd_passk(args: argparse.Namespace) -> int:
+    from sva_gym.evaluate import pass_at_k_table
 
     env = make_env(args.env, args.env_kwargs)
     policy = make_policy(args.policy, env)
-    if callable(getattr(policy, "seed", None)):
-        policy.seed(args.policy_seed)
-    curves = []
-    for seed in tqdm(args.seeds, desc="passk", disable=args.quiet):
-        eps = _evaluate(env, lambda obs: policy.sample(obs, 1)[0], [seed] * args.rollouts, args.success)
-        curves.append(pass_at_k_curve(args.rollouts, sum(e.success for e in eps)))
-    ks = list(curves[0])
-    mean = {k: float(np.mean([c[k] for c in curves])) for k in ks}
-    print("| k | " + " | ".join(str(k) for k in ks) + " |")
-    print("|---" * (len(ks) + 1) + "|")
-    print("| pass@k | " + " | ".join(f"{mean[k]:.2f}" for k in ks) + " |")
+    res = pass_at_k_table(env, policy, args.seeds, rollouts=args.rollouts, success=args.success,
+                          task=args.task or args.env, max_decisions=args.max_decisions,
+                          stop_on_success=not args.no_stop_on_success,
+                          policy_seed=args.policy_seed, progress=not args.quiet)
+    print(res.markdown())
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(res.to_json(), indent=1))
     if args.plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(4.5, 3.2))
-        ax.plot(ks, [mean[k] for k in ks], marker="o", label=args.env)
-        ax.set_xscale("log", base=2)
-        ax.set(xlabel="k", ylabel="pass@k", ylim=(0, 1.02), title=f"pass@k ({args.rollouts} rollouts/seed)")
-        ax.legend()
-        fig.tight_layout()
-        fig.savefig(args.plot, dpi=120)
-        print(f"plot -> {args.plot}")
+        print(f"plot -> {res.plot(args.plot)}")
     return 0
 
 
@@ -266,21 +330,69 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=_cmd_train)
 
-    e = sub.add_parser("eval", help="held-out success of the base policy vs SVA")
-    env_args(e)
-    e.add_argument("--q", required=True, help="QModel file from `sva train`")
-    e.add_argument("--seeds", type=parse_seeds, required=True)
-    e.add_argument("--n", type=int, default=16)
-    e.add_argument("--lambda-u", type=float, default=0.1)
-    e.add_argument("--lambda-p", type=float, default=0.1)
-    e.add_argument("--json", help="write every episode outcome here")
+    def pipeline_args(sp: argparse.ArgumentParser, seeds_help: str) -> None:
+        env_args(sp)
+        sp.add_argument("--seeds", type=parse_seeds, required=True, help=seeds_help)
+        sp.add_argument("--split", type=_parse_split, default=(3, 2),
+                        help="search:held-out ratio of --seeds (default 3:2)")
+        sp.add_argument("--val-seeds", type=parse_seeds, default=None,
+                        help="seeds for the lambda sweep (never held-out seeds)")
+        sp.add_argument("--out", required=True, help="directory for tables, JSON and plots")
+        sp.add_argument("--task", help="task name in tables (default: --env)")
+        sp.add_argument("--num-candidates", type=int, default=8, help="search candidates")
+        sp.add_argument("--num-simulations", type=int, default=8)
+        sp.add_argument("--rollout-depth", type=int, default=3)
+        sp.add_argument("--gamma", type=float, default=0.99)
+        sp.add_argument("--c-puct", type=float, default=2.0)
+        sp.add_argument("--max-decisions", type=int, default=None)
+        sp.add_argument("--n", type=int, default=8, help="act-time candidates N")
+        sp.add_argument("--lambda-u", type=float, default=0.1)
+        sp.add_argument("--lambda-p", type=float, default=0.1)
+        sp.add_argument("--oracle-depth", type=int, default=2,
+                        help="policy decisions the oracle rolls out after each candidate")
+        sp.add_argument("--epochs", type=int, default=None, help="QModel epochs")
+        sp.add_argument("--no-stop-on-success", action="store_true",
+                        help="run episodes to the end even after info['success']")
+
+    e = sub.add_parser("eval", help="held-out success of base, SVA, ablations, baselines, oracle")
+    pipeline_args(e, "all seeds: search on the first 3/5, evaluate on the rest (with --q: "
+                     "every seed is evaluated)")
+    e.add_argument("--arms", default=",".join(_ARMS),
+                   help=f"comma-separated, some of {','.join(_ARMS)}")
+    e.add_argument("--q", help="evaluate with this QModel instead of searching and training")
     e.set_defaults(fn=_cmd_eval)
+
+    sc = sub.add_parser("scale", help="success and latency of SVA against N")
+    pipeline_args(sc, "all seeds: search on the first 3/5, sweep N on the rest")
+    sc.add_argument("--ns", default="1,2,4,8,16,32", help="values of N")
+    sc.set_defaults(fn=_cmd_scale)
+
+    ca = sub.add_parser("calibrate", help="Q-ensemble spread vs error; lambda_u/lambda_p sweep")
+    pipeline_args(ca, "all seeds: search on the first 3/5, calibrate on the rest")
+    ca.add_argument("--lambda-u-grid", default="0,0.1,0.5,2")
+    ca.add_argument("--lambda-p-grid", default="0,0.1")
+    ca.add_argument("--calib-seeds", type=int, default=2, help="held-out seeds searched")
+    ca.add_argument("--calib-decisions", type=int, default=10, help="decisions searched per seed")
+    ca.set_defaults(fn=_cmd_calibrate)
+
+    b = sub.add_parser("bench", help="run a named benchmark suite (e.g. metaworld)")
+    b.add_argument("suite", help="suite name, e.g. metaworld")
+    b.add_argument("--profile", default="quick", help="quick or full")
+    b.add_argument("--out", default=None, help="output dir (default benchmarks/results/SUITE-PROFILE)")
+    b.add_argument("--jobs", type=int, default=1, help="tasks run in parallel processes")
+    b.add_argument("--tasks", help="comma-separated subset of the suite's tasks")
+    b.add_argument("--seeds", type=parse_seeds, default=None, help="override the profile's seeds")
+    b.set_defaults(fn=_cmd_bench)
 
     k = sub.add_parser("passk", help="pass@k of the frozen policy")
     env_args(k)
     k.add_argument("--seeds", type=parse_seeds, required=True)
     k.add_argument("--rollouts", type=int, default=16)
+    k.add_argument("--task", help="task name in tables (default: --env)")
+    k.add_argument("--max-decisions", type=int, default=None)
+    k.add_argument("--no-stop-on-success", action="store_true")
     k.add_argument("--plot", help="write a pass@k plot (PNG) here")
+    k.add_argument("--json", help="write successes per seed and the curves here")
     k.set_defaults(fn=_cmd_passk)
     return p
 

@@ -1,0 +1,420 @@
+"""The evaluation pipeline for one env and policy, and named benchmark suites.
+
+:func:`run_task` is what ``sva eval`` / ``sva scale`` / ``sva calibrate`` run on
+any env and policy, and what ``sva bench metaworld`` runs once per task:
+
+1. pass@k of the frozen policy (optional),
+2. search on the search split (3:2 by default) -> MCTS dataset; the "without
+   MCTS" dataset from plain rollouts with the same per-decision simulator work,
+3. fit the SVA Q-model, the no-MCTS Q-model and the preference scorer,
+4. a ``lambda_u`` / ``lambda_p`` sweep on validation seeds (never the held-out ones),
+5. every arm on the held-out seeds, the test-time scaling sweep over N,
+6. calibration: ensemble spread vs real error on held-out searched samples.
+
+A suite (:data:`SUITES`) names tasks with their noise levels; a profile
+(:data:`PROFILES`) names the budgets.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from sva_gym.dataset import ValueDataset
+from sva_gym.evaluate import (
+    BaseArm,
+    BestOfNArm,
+    EvalResults,
+    OracleArm,
+    PassAtKResult,
+    VoteArm,
+    calibration_table,
+    collect_rollout_returns,
+    evaluate_arms,
+    pass_at_k_table,
+)
+from sva_gym.rollout import Episode, success_fn
+
+__all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "run_suite", "run_task",
+           "search_dataset", "split_seeds"]
+
+ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "oracle")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Every knob of the pipeline; the defaults are a small CPU budget."""
+
+    seeds: tuple[int, ...] = tuple(range(10))  # split into search / held-out
+    split: tuple[int, int] = (3, 2)
+    val_seeds: tuple[int, ...] = ()  # lambda sweep; empty: no sweep
+    passk_seeds: int = 0  # first k search seeds get pass@k rollouts (0: skip)
+    passk_rollouts: int = 8
+    num_candidates: int = 8  # search
+    num_simulations: int = 8
+    rollout_depth: int = 3
+    gamma: float = 0.99
+    c_puct: float = 2.0
+    max_decisions: int | None = None
+    n: int = 8  # act
+    lambda_u: float = 0.1
+    lambda_p: float = 0.1
+    lambda_u_grid: tuple[float, ...] = (0.0, 0.1, 0.5, 2.0)
+    lambda_p_grid: tuple[float, ...] = (0.1,)
+    oracle_depth: int = 2
+    arms: tuple[str, ...] = ARMS
+    scale_ns: tuple[int, ...] = ()  # empty: no scaling sweep
+    calib_seeds: int = 0  # held-out seeds searched for calibration (0: skip)
+    calib_decisions: int = 10
+    qmodel: dict[str, Any] = field(default_factory=dict)
+    stop_on_success: bool = True
+    success: str = "info"
+
+
+def split_seeds(seeds: Sequence[int], split: tuple[int, int] = (3, 2)) -> tuple[list, list]:
+    """First ``a/(a+b)`` of the seeds for search, the rest held out.
+
+    >>> split_seeds(range(5))
+    ([0, 1, 2], [3, 4])
+    """
+    seeds = list(seeds)
+    a, b = split
+    if a <= 0 or b <= 0:
+        raise ValueError(f"split must be two positive numbers like (3, 2), got {split}")
+    k = int(round(len(seeds) * a / (a + b)))
+    if k == 0 or k == len(seeds):
+        raise ValueError(f"{len(seeds)} seeds cannot be split {a}:{b} into two non-empty parts")
+    return seeds[:k], seeds[k:]
+
+
+def _reseed(policy: Any, seed: int) -> None:
+    if callable(getattr(policy, "seed", None)):
+        policy.seed(seed)
+
+
+def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings, *,
+                   max_decisions: int | None = None, task: str = "") -> tuple[ValueDataset, dict]:
+    """MCTS over the policy's samples on ``seeds`` -> (dataset, stats); stops at success."""
+    from sva_gym.wrapper import SearchWrapper
+
+    ds = ValueDataset()
+    w = SearchWrapper(env, policy, num_candidates=s.num_candidates,
+                      num_simulations=s.num_simulations, rollout_depth=s.rollout_depth,
+                      gamma=s.gamma, c_puct=s.c_puct, dataset=ds, task=task or None)
+    t0, wins = time.perf_counter(), 0
+    limit = max_decisions if max_decisions is not None else s.max_decisions
+    is_success = success_fn(s.success)
+    for seed in seeds:
+        _reseed(policy, 7_000_003 + int(seed))
+        w.reset(seed=int(seed))
+        term = trunc = ok = False
+        ret, length, k = 0.0, 0, 0
+        while not (term or trunc) and (limit is None or k < limit):
+            if s.stop_on_success and ok:
+                break
+            _, (_, r, term, trunc, info) = w.search_step()
+            ok, ret, length, k = ok or info["chunk_success"], ret + r, length + info["chunk_steps"], k + 1
+        wins += is_success(Episode(int(seed), False, ret, length, k, term, trunc,
+                                   {"info_success": ok}))
+    stats = {"episodes": len(seeds), "successes": int(wins), "samples": len(ds),
+             "env_steps": w.stats.env_steps, "seconds": time.perf_counter() - t0}
+    return ds, stats
+
+
+def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str) -> list[dict]:
+    rows = []
+    for lu in s.lambda_u_grid:
+        for lp in s.lambda_p_grid:
+            arm = BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, name="sva")
+            res = evaluate_arms(env, policy, [arm], s.val_seeds, success=s.success, task=task,
+                                stop_on_success=s.stop_on_success, policy_seed=1)
+            rows.append({"lambda_u": lu, "lambda_p": lp, "val_success": res.success_rate("sva"),
+                         "episodes": len(res)})
+    return rows
+
+
+def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task: str = "",
+             log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The whole pipeline on one env and policy; returns a JSON-able dict of every result."""
+    from sva_gym.preference import PreferenceScorer
+    from sva_gym.qmodel import QModel
+
+    unknown = sorted(set(s.arms) - set(ARMS))
+    if unknown:
+        raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
+    env = make_env()
+    search_seeds, held = split_seeds(s.seeds, s.split)
+    if set(s.val_seeds) & set(held):
+        raise ValueError(f"validation seeds {sorted(set(s.val_seeds) & set(held))} are held-out "
+                         "seeds; tune lambdas on other seeds")
+    out: dict[str, Any] = {"task": task, "settings": asdict(s), "search_seeds": search_seeds,
+                           "held_out_seeds": held, "timings": {}}
+    t = out["timings"]
+
+    def stage(name: str, t0: float) -> None:
+        t[name] = round(time.perf_counter() - t0, 2)
+        log(f"[{task}] {name}: {t[name]:.1f} s")
+
+    if s.passk_seeds:
+        t0 = time.perf_counter()
+        pk = pass_at_k_table(env, policy, search_seeds[: s.passk_seeds], rollouts=s.passk_rollouts,
+                             success=s.success, task=task, stop_on_success=s.stop_on_success)
+        out["passk"] = pk.to_json()
+        stage("passk", t0)
+    t0 = time.perf_counter()
+    ds, out["search"] = search_dataset(env, policy, search_seeds, s, task=task)
+    stage("search", t0)
+    q_hp = {"progress": False, **s.qmodel}
+    t0 = time.perf_counter()
+    q = QModel(**q_hp).fit(ds)
+    stage("fit_q", t0)
+    models: dict[str, Any] = {"sva": q}
+    if "no-mcts" in s.arms:
+        t0 = time.perf_counter()
+        ds_mc, steps = collect_rollout_returns(
+            env, policy, search_seeds, num_candidates=s.num_candidates,
+            rollouts_per_decision=s.num_simulations, rollout_depth=s.rollout_depth,
+            gamma=s.gamma, max_decisions=s.max_decisions, stop_on_success=s.stop_on_success,
+            task=task)
+        out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
+        models["no-mcts"] = QModel(**q_hp).fit(ds_mc)
+        stage("no_mcts_data_and_fit", t0)
+    if "preference" in s.arms:
+        t0 = time.perf_counter()
+        models["preference"] = PreferenceScorer(seed=q.config.seed).fit(ds)
+        out["preference"] = {"pairs": models["preference"].num_pairs}
+        stage("fit_preference", t0)
+    lu, lp = s.lambda_u, s.lambda_p
+    if s.val_seeds:
+        t0 = time.perf_counter()
+        out["lambda_sweep"] = _lambda_sweep(env, policy, q, s, task)
+        best = max(out["lambda_sweep"], key=lambda r: (r["val_success"],
+                                                       (r["lambda_u"], r["lambda_p"]) == (lu, lp)))
+        lu, lp = best["lambda_u"], best["lambda_p"]
+        stage("lambda_sweep", t0)
+    out["lambda_used"] = {"lambda_u": lu, "lambda_p": lp}
+    builders = {
+        "base": lambda: BaseArm(policy),
+        "sva": lambda: BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, name="sva"),
+        "no-mcts": lambda: BestOfNArm(policy, models["no-mcts"], n=s.n, lambda_u=lu,
+                                      lambda_p=lp, name="no-mcts"),
+        "vote": lambda: VoteArm(policy, n=s.n, name="vote"),
+        "n1": lambda: BestOfNArm(policy, q, n=1, lambda_u=lu, lambda_p=lp, name="n1"),
+        "preference": lambda: BestOfNArm(policy, models["preference"], n=s.n, lambda_u=0.0,
+                                         lambda_p=0.0, name="preference"),
+        "oracle": lambda: OracleArm(policy, n=s.n, depth=s.oracle_depth, gamma=s.gamma),
+    }
+    out["episodes"] = []
+    if s.arms:
+        t0 = time.perf_counter()
+        res = evaluate_arms(env, policy, [builders[a]() for a in s.arms], held,
+                            success=s.success, task=task, max_decisions=s.max_decisions,
+                            stop_on_success=s.stop_on_success, policy_seed=2)
+        out["episodes"] = json.loads(res.to_json())["episodes"]
+        stage("arms", t0)
+    if s.scale_ns:
+        t0 = time.perf_counter()
+        arms = [BestOfNArm(policy, q, n=n, lambda_u=lu, lambda_p=lp, name=f"N={n}")
+                for n in s.scale_ns]
+        res = evaluate_arms(env, policy, arms, held, success=s.success, task=task,
+                            max_decisions=s.max_decisions, stop_on_success=s.stop_on_success,
+                            policy_seed=3)
+        out["scale"] = json.loads(res.to_json())["episodes"]
+        stage("scale", t0)
+    if s.calib_seeds:
+        t0 = time.perf_counter()
+        cal, cstats = search_dataset(env, policy, held[: s.calib_seeds], s,
+                                     max_decisions=s.calib_decisions, task=task)
+        out["calibration"] = {"samples": len(cal), "env_steps": cstats["env_steps"],
+                              "bins": calibration_table(q, cal)}
+        stage("calibration", t0)
+    env.close()
+    return out
+
+
+# ---------------------------------------------------------------- suites and profiles
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One Meta-World task with its expert's noise model."""
+
+    name: str
+    sigma: float
+    chunk: int = 5
+    noise: str = "step"
+
+
+SUITES: dict[str, tuple[TaskSpec, ...]] = {
+    # pass@1 (chunk 5, step noise, 10 seeds, measured here): 0.5, 0.3, 0.6, 0.3
+    "metaworld": (
+        TaskSpec("push-v3", 0.5),
+        TaskSpec("pick-place-v3", 1.0),
+        TaskSpec("peg-insert-side-v3", 1.0),
+        TaskSpec("assembly-v3", 0.5),
+    ),
+}
+
+PROFILES: dict[str, Settings] = {
+    "quick": Settings(
+        seeds=tuple(range(10)), val_seeds=tuple(range(500, 503)), passk_seeds=3,
+        passk_rollouts=8, num_candidates=6, num_simulations=6, rollout_depth=3, n=8,
+        oracle_depth=1, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1, calib_decisions=8,
+        lambda_u_grid=(0.0, 0.5), qmodel={"epochs": 30},
+    ),
+    "full": Settings(
+        seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,
+        passk_rollouts=16, num_candidates=16, num_simulations=32, rollout_depth=5, n=16,
+        oracle_depth=3, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4, calib_decisions=20,
+        qmodel={"epochs": 40},
+    ),
+}
+
+
+def _suite_task(spec: TaskSpec, s: Settings, log_path: str | None) -> dict[str, Any]:
+    from sva_gym.adapters.experts import metaworld_expert
+    from sva_gym.adapters.metaworld import make_metaworld
+
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+        if log_path:
+            with open(log_path, "a") as f:
+                f.write(msg + "\n")
+
+    policy = metaworld_expert(spec.name, sigma=spec.sigma, chunk=spec.chunk, noise=spec.noise,
+                              seed=0)
+    out = run_task(lambda: make_metaworld(spec.name), policy, s, task=spec.name, log=log)
+    out["spec"] = asdict(spec)
+    return out
+
+
+def run_suite(suite: str, profile: str | Settings, out_dir: str, *, jobs: int = 1,
+              tasks: Sequence[str] | None = None, **overrides: Any) -> dict[str, Any]:
+    """Run ``run_task`` on every task of a named suite; write JSON, tables and plots."""
+    import warnings
+
+    if suite not in SUITES:
+        raise ValueError(f"unknown suite {suite!r}; expected one of {sorted(SUITES)}")
+    if isinstance(profile, str):
+        if profile not in PROFILES:
+            raise ValueError(f"unknown profile {profile!r}; expected one of {sorted(PROFILES)}")
+        settings = PROFILES[profile]
+    else:
+        settings = profile
+    settings = replace(settings, **overrides)
+    specs = [t for t in SUITES[suite] if tasks is None or t.name in tasks]
+    if not specs:
+        raise ValueError(f"no tasks of suite {suite!r} match {tasks}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = str(out / "log.txt")
+    t0 = time.perf_counter()
+    warnings.filterwarnings("ignore")
+    if jobs > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
+            results = list(pool.map(_suite_task, specs, [settings] * len(specs),
+                                    [log_path] * len(specs)))
+    else:
+        results = [_suite_task(sp, settings, log_path) for sp in specs]
+    report = {"suite": suite, "profile": profile if isinstance(profile, str) else "custom",
+              "wall_seconds": round(time.perf_counter() - t0, 1), "tasks": results}
+    (out / "results.json").write_text(json.dumps(report, indent=1, default=float))
+    (out / "report.md").write_text(render_report(report, out))
+    return report
+
+
+# ---------------------------------------------------------------- rendering
+
+
+def _scale_rows(records: list[dict]) -> list[dict]:
+    res = EvalResults.from_json(json.dumps({"format": "sva-gym/eval", "episodes": records}))
+    rows = []
+    for sm in res.summary():
+        rows.append({"N": int(sm.arm.split("=")[1]), "success": sm.rate, "low": sm.low,
+                     "high": sm.high, "episodes": sm.episodes, "propose_ms": sm.propose_ms,
+                     "score_ms": sm.score_ms, "total_ms": sm.choose_ms})
+    return rows
+
+
+def render_report(report: dict[str, Any], out: Path) -> str:
+    """Markdown tables (pass@k, arms, scaling, lambda sweep, calibration) + PNG plots in ``out``."""
+    from sva_gym.evaluate import _pyplot, _save
+
+    tasks = report["tasks"]
+    lines = []
+    if all("passk" in t for t in tasks):
+        pk = PassAtKResult(tasks[0]["passk"]["rollouts"], {
+            t["task"]: {int(k): v for k, v in t["passk"]["successes"][t["task"]].items()}
+            for t in tasks})
+        lines += ["### pass@k of the frozen policy", "", pk.markdown(), ""]
+        pk.plot(out / "passk.png")
+    res = EvalResults.from_json(json.dumps({"format": "sva-gym/eval",
+                                            "episodes": sum((t["episodes"] for t in tasks), [])}))
+    if len(res):
+        res.to_json(out / "arms.json")
+        res.plot(out / "arms.png")
+        lines += ["### Arms on held-out seeds", "", res.markdown(), ""]
+    if "sva" in res.arms and "oracle" in res.arms:
+        lines += [f"Verifier gap (oracle - sva, pooled): {res.verifier_gap():+.2f}", ""]
+    if "sva" in res.arms and "base" in res.arms:
+        gain = res.success_rate("sva") - res.success_rate("base")
+        lines += [f"SVA - base (pooled): {gain:+.2f}", ""]
+    if all("scale" in t for t in tasks):
+        rows = _scale_rows(sum((t["scale"] for t in tasks), []))
+        lines += ["### Test-time scaling (SVA, held-out seeds, all tasks pooled)", "",
+                  "| N | success | 95% CI | episodes | propose ms | score ms | total ms |",
+                  "|---:|---:|---|---:|---:|---:|---:|"]
+        lines += [f"| {r['N']} | {r['success']:.2f} | [{r['low']:.2f}, {r['high']:.2f}] | "
+                  f"{r['episodes']} | {r['propose_ms']:.2f} | {r['score_ms']:.2f} | "
+                  f"{r['total_ms']:.2f} |" for r in rows]
+        lines.append("")
+        plt = _pyplot()
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.2))
+        ns = [r["N"] for r in rows]
+        a1.errorbar(ns, [r["success"] for r in rows],
+                    yerr=[[r["success"] - r["low"] for r in rows],
+                          [r["high"] - r["success"] for r in rows]], marker="o", capsize=2)
+        a1.set(xscale="log", xlabel="N", ylabel="success", ylim=(0, 1.02), title="success vs N")
+        a1.set_xscale("log", base=2)
+        a2.bar([str(n) for n in ns], [r["propose_ms"] for r in rows], label="proposal")
+        a2.bar([str(n) for n in ns], [r["score_ms"] for r in rows],
+               bottom=[r["propose_ms"] for r in rows], label="scoring")
+        a2.set(xlabel="N", ylabel="ms per decision", title="latency vs N")
+        a2.legend(fontsize=7)
+        _save(fig, out / "scale.png")
+    if all("lambda_sweep" in t for t in tasks):
+        lines += ["### lambda sweep (validation seeds, not held-out)", "",
+                  "| task | lambda_u | lambda_p | val success | episodes |", "|---|---:|---:|---:|---:|"]
+        for t in tasks:
+            lines += [f"| {t['task']} | {r['lambda_u']} | {r['lambda_p']} | "
+                      f"{r['val_success']:.2f} | {r['episodes']} |" for r in t["lambda_sweep"]]
+        lines += ["", "Used: " + ", ".join(
+            f"{t['task']} lambda_u={t['lambda_used']['lambda_u']} "
+            f"lambda_p={t['lambda_used']['lambda_p']}" for t in tasks), ""]
+    if all("calibration" in t for t in tasks):
+        lines += ["### Calibration (held-out searched samples): error per ensemble-std bin", "",
+                  "| task | bin | std range | mean std | MAE | RMSE | samples |",
+                  "|---|---:|---|---:|---:|---:|---:|"]
+        for t in tasks:
+            lines += [f"| {t['task']} | {b['bin']} | [{b['std_low']:.3f}, {b['std_high']:.3f}] | "
+                      f"{b['mean_std']:.3f} | {b['mae']:.3f} | {b['rmse']:.3f} | {b['count']} |"
+                      for b in t["calibration"]["bins"]]
+        lines.append("")
+    lines += ["### Budget", "", "| task | search eps | search successes | samples | "
+              "MCTS env steps | no-MCTS env steps | stage seconds |", "|---|---:|---:|---:|---:|---:|---|"]
+    for t in tasks:
+        se, nm = t["search"], t.get("no_mcts_data", {})
+        stages = ", ".join(f"{k} {v:.0f}" for k, v in t["timings"].items())
+        lines.append(f"| {t['task']} | {se['episodes']} | {se['successes']} | {se['samples']} | "
+                     f"{se['env_steps']} | {nm.get('env_steps', '-')} | {stages} |")
+    lines += ["", f"Wall time: {report['wall_seconds']:.0f} s", ""]
+    return "\n".join(lines)

@@ -1,0 +1,716 @@
+"""Evaluation arms and their runner: does SVA pay on *your* env and policy, and why?
+
+Every arm is one small object with a ``name`` and ``choose(obs) -> candidate``
+(and optionally ``bind(env)``, called at the start of each episode, for arms that
+look ahead in the simulator). :func:`evaluate_arms` runs each arm on the same
+seeds, reseeding the policy per episode so that all arms draw from the same
+random stream, and returns an :class:`EvalResults` with every raw episode.
+
+Arms:
+
+* :class:`BaseArm`: the frozen policy, one sample per decision.
+* :class:`BestOfNArm`: best-of-N by any scorer with ``predict(obs, candidates) ->
+  (mean, std)``, through :class:`~sva_gym.act.BestOfNPolicy`. SVA (MCTS-distilled
+  Q), the "without MCTS" ablation (the same Q-model on plain rollout returns,
+  see :func:`collect_rollout_returns`), "without multiple candidates" (``n=1``)
+  and the RoboMonkey-style preference baseline
+  (:class:`~sva_gym.preference.PreferenceScorer`) are all this arm.
+* :class:`VoteArm`: no Q-model; the mode of the N candidates (discrete) or their
+  medoid (continuous, the candidate with the least summed L2 distance).
+* :class:`OracleArm`: an upper bound with a simulator at deployment: each
+  candidate is executed and rolled out from a snapshot, the best return wins.
+
+>>> import sva_gym
+>>> from sva_gym.envs import BanditEnv
+>>> class Uniform:
+...     rng = np.random.default_rng(0)
+...     def sample(self, obs, n):
+...         return self.rng.integers(0, 3, size=n)
+>>> pi = Uniform()
+>>> res = evaluate_arms(lambda: BanditEnv([0.0, 1.0, 0.5]), pi,
+...                     [BaseArm(pi), OracleArm(pi, n=8, depth=0)], seeds=range(4))
+>>> res.success_rate("oracle")
+1.0
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+
+from sva_gym.act import BestOfNPolicy
+from sva_gym.dataset import DatasetInfo, Sample, ValueDataset
+from sva_gym.metrics import pass_at_k, wilson_interval
+from sva_gym.protocols import check_policy
+from sva_gym.rollout import SuccessFn, as_candidates, candidate_layout, execute, success_fn
+from sva_gym.snapshot import restore, snapshot
+
+__all__ = [
+    "Arm",
+    "BaseArm",
+    "BestOfNArm",
+    "EpisodeRecord",
+    "EvalResults",
+    "OracleArm",
+    "PassAtKResult",
+    "VoteArm",
+    "calibration_table",
+    "collect_rollout_returns",
+    "evaluate_arms",
+    "majority_vote",
+    "medoid",
+    "pass_at_k_table",
+]
+
+
+# ---------------------------------------------------------------- arms
+
+
+@runtime_checkable
+class Arm(Protocol):
+    """One way of choosing a candidate per decision."""
+
+    name: str
+
+    def choose(self, obs: Any) -> np.ndarray: ...
+
+
+class _Timed:
+    """Per-decision timers every arm keeps: proposal and scoring seconds."""
+
+    def __init__(self) -> None:
+        self.propose_seconds = 0.0
+        self.score_seconds = 0.0
+        self.lookahead_steps = 0
+
+    def take_timers(self) -> tuple[float, float, int]:
+        out = (self.propose_seconds, self.score_seconds, self.lookahead_steps)
+        self.propose_seconds = self.score_seconds = 0.0
+        self.lookahead_steps = 0
+        return out
+
+
+class BaseArm(_Timed):
+    """The frozen policy itself: one sample per decision."""
+
+    def __init__(self, policy: Any, name: str = "base"):
+        super().__init__()
+        check_policy(policy)
+        self.policy, self.name = policy, name
+
+    def choose(self, obs: Any) -> np.ndarray:
+        t0 = time.perf_counter()
+        cand = np.asarray(self.policy.sample(obs, 1))[0]
+        self.propose_seconds += time.perf_counter() - t0
+        return cand
+
+
+class BestOfNArm(_Timed):
+    """Best-of-N by a scorer: ``argmax mu - lambda_u * sigma + lambda_p * log p``.
+
+    Args:
+        policy: the frozen proposer.
+        scorer: ``predict(obs, candidates) -> (mean [N], std [N])`` (a fitted
+            :class:`~sva_gym.qmodel.QModel` or
+            :class:`~sva_gym.preference.PreferenceScorer`).
+        n, lambda_u, lambda_p: as in :class:`~sva_gym.act.BestOfNPolicy`.
+        name: the arm's name in tables.
+    """
+
+    def __init__(self, policy: Any, scorer: Any, *, n: int = 16, lambda_u: float = 0.1,
+                 lambda_p: float = 0.1, name: str = "sva"):
+        super().__init__()
+        self.best = BestOfNPolicy(policy, scorer, n=n, lambda_u=lambda_u, lambda_p=lambda_p)
+        self.name = name
+
+    def choose(self, obs: Any) -> np.ndarray:
+        t0 = time.perf_counter()
+        cands = self.best.propose(obs)
+        t1 = time.perf_counter()
+        pick = cands[self.best.score(obs, cands).best]  # n = 1 scores too: same path
+        self.propose_seconds += t1 - t0
+        self.score_seconds += time.perf_counter() - t1
+        return pick
+
+
+def majority_vote(candidates: np.ndarray) -> int:
+    """Index of the most frequent candidate (exact equality; first occurrence on ties).
+
+    >>> majority_vote(np.array([2, 0, 0, 2, 0]))
+    1
+    """
+    flat = np.asarray(candidates).reshape(len(candidates), -1)
+    _, first, inverse, counts = np.unique(flat, axis=0, return_index=True, return_inverse=True,
+                                          return_counts=True)
+    best = counts.max()
+    return int(min(first[counts == best]))
+
+
+def medoid(candidates: np.ndarray) -> int:
+    """Index of the candidate with the least summed L2 distance to all others.
+
+    >>> medoid(np.array([[0.0], [1.0], [3.0], [4.0], [10.0]]))
+    2
+    """
+    flat = np.asarray(candidates, np.float64).reshape(len(candidates), -1)
+    d = np.sqrt(((flat[:, None, :] - flat[None, :, :]) ** 2).sum(-1))
+    return int(np.argmin(d.sum(1)))
+
+
+class VoteArm(_Timed):
+    """No Q-model: the mode of N candidates (discrete) or their medoid (continuous).
+
+    Args:
+        policy: the frozen proposer.
+        n: candidates per decision.
+        rule: ``"auto"`` (mode for integer candidates, medoid otherwise),
+            ``"mode"`` or ``"medoid"``.
+    """
+
+    def __init__(self, policy: Any, *, n: int = 16, rule: str = "auto", name: str = "vote"):
+        super().__init__()
+        check_policy(policy)
+        if rule not in ("auto", "mode", "medoid"):
+            raise ValueError(f"unknown rule {rule!r}; expected one of 'auto', 'mode', 'medoid'")
+        if not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        self.policy, self.n, self.rule, self.name = policy, int(n), rule, name
+
+    def choose(self, obs: Any) -> np.ndarray:
+        t0 = time.perf_counter()
+        cands = np.asarray(self.policy.sample(obs, self.n))
+        t1 = time.perf_counter()
+        rule = self.rule
+        if rule == "auto":
+            rule = "mode" if cands.dtype.kind in "iub" else "medoid"
+        pick = cands[majority_vote(cands) if rule == "mode" else medoid(cands)]
+        self.propose_seconds += t1 - t0
+        self.score_seconds += time.perf_counter() - t1
+        return pick
+
+
+def _rollout_return(env: gym.Env, policy: Any, first: np.ndarray, depth: int, gamma: float,
+                    action_ndim: int) -> tuple[float, int, bool]:
+    """Execute ``first`` then ``depth`` policy decisions; ``(discounted return, steps, success)``."""
+    ex = execute(env, first, action_ndim=action_ndim, gamma=gamma)
+    g, disc, steps, success = ex.reward, gamma**ex.steps, ex.steps, ex.success
+    obs, done = ex.obs, ex.done
+    for _ in range(depth):
+        if done:
+            break
+        ex = execute(env, np.asarray(policy.sample(obs, 1))[0], action_ndim=action_ndim,
+                     gamma=gamma)
+        g += disc * ex.reward
+        disc *= gamma**ex.steps
+        steps += ex.steps
+        success = success or ex.success
+        obs, done = ex.obs, ex.done
+    return g, steps, success
+
+
+class OracleArm(_Timed):
+    """Upper bound: best-of-N chosen by real simulator look-ahead (snapshot/restore).
+
+    Each of the N candidates is executed from a snapshot of the current state
+    and followed by ``depth`` policy decisions; the candidate with the best
+    discounted return wins (a rollout that reached success counts above any
+    that did not). The env is restored before the choice is returned.
+    """
+
+    def __init__(self, policy: Any, *, n: int = 16, depth: int = 10, gamma: float = 0.99,
+                 name: str = "oracle"):
+        super().__init__()
+        check_policy(policy)
+        self.policy, self.n, self.depth, self.gamma, self.name = policy, int(n), int(depth), \
+            float(gamma), name
+        self.env: gym.Env | None = None
+
+    def bind(self, env: gym.Env) -> None:
+        self.env = env
+        self.action_ndim = len(candidate_layout(env.action_space)[0])
+
+    def choose(self, obs: Any) -> np.ndarray:
+        if self.env is None:
+            raise RuntimeError("OracleArm needs the env: call bind(env) (evaluate_arms does)")
+        t0 = time.perf_counter()
+        cands = np.asarray(self.policy.sample(obs, self.n))
+        t1 = time.perf_counter()
+        root = snapshot(self.env)
+        best, best_key = 0, (-math.inf, -math.inf)
+        for i, cand in enumerate(cands):
+            g, steps, ok = _rollout_return(self.env, self.policy, cand, self.depth, self.gamma,
+                                           self.action_ndim)
+            self.lookahead_steps += steps
+            restore(self.env, root)
+            if (float(ok), g) > best_key:
+                best, best_key = i, (float(ok), g)
+        self.propose_seconds += t1 - t0
+        self.score_seconds += time.perf_counter() - t1
+        return cands[best]
+
+
+# ---------------------------------------------------------------- the runner
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One evaluated episode (all times in seconds, summed over its decisions)."""
+
+    arm: str
+    task: str
+    seed: int
+    success: bool
+    episode_return: float
+    length: int
+    decisions: int
+    invalid_steps: int
+    terminated: bool
+    truncated: bool
+    propose_seconds: float
+    score_seconds: float
+    choose_seconds: float
+    lookahead_steps: int = 0
+
+
+def _invalid(info: dict[str, Any]) -> bool:
+    for key in ("invalid", "invalid_action", "is_invalid", "action_invalid"):
+        if key in info:
+            try:
+                return bool(info[key])
+            except (TypeError, ValueError):
+                return False
+    return False
+
+
+def _run(env: gym.Env, arm: Any, seed: int, task: str, is_success: SuccessFn,
+         max_decisions: int | None, stop_on_success: bool) -> EpisodeRecord:
+    from sva_gym.rollout import Episode
+
+    action_shape, _ = candidate_layout(env.action_space)
+    obs, _ = env.reset(seed=int(seed))
+    if callable(getattr(arm, "bind", None)):
+        arm.bind(env)
+    if callable(getattr(arm, "take_timers", None)):
+        arm.take_timers()
+    ret, length, decisions, invalid, choose_s = 0.0, 0, 0, 0, 0.0
+    info_success = terminated = truncated = False
+    while not (terminated or truncated):
+        if max_decisions is not None and decisions >= max_decisions:
+            break
+        if stop_on_success and info_success:
+            break
+        t0 = time.perf_counter()
+        cand = np.asarray(arm.choose(obs))
+        choose_s += time.perf_counter() - t0
+        chunk = cand if cand.ndim == len(action_shape) + 1 else cand[None]
+        invalid += sum(not env.action_space.contains(np.asarray(a, env.action_space.dtype))
+                       for a in chunk) if isinstance(env.action_space, gym.spaces.Box) else 0
+        ex = execute(env, cand, action_ndim=len(action_shape))
+        invalid += int(_invalid(ex.info))
+        obs, ret, length = ex.obs, ret + ex.raw_reward, length + ex.steps
+        decisions += 1
+        info_success = info_success or ex.success
+        terminated, truncated = ex.terminated, ex.truncated
+    ep = Episode(int(seed), False, ret, length, decisions, terminated, truncated,
+                 {"info_success": info_success})
+    prop, score, look = arm.take_timers() if callable(getattr(arm, "take_timers", None)) \
+        else (0.0, 0.0, 0)
+    return EpisodeRecord(arm.name, task, int(seed), bool(is_success(ep)), float(ret), length,
+                         decisions, int(invalid), bool(terminated), bool(truncated), prop, score,
+                         choose_s, int(look))
+
+
+def evaluate_arms(
+    make_env: Callable[[], gym.Env] | gym.Env,
+    policy: Any,
+    arms: Sequence[Any],
+    seeds: Iterable[int],
+    *,
+    success: str | SuccessFn = "info",
+    task: str = "",
+    max_decisions: int | None = None,
+    stop_on_success: bool = False,
+    policy_seed: int = 0,
+    progress: bool = False,
+) -> EvalResults:
+    """Run every arm for one episode per seed on the same env; every raw outcome kept.
+
+    Before each episode the policy is reseeded with ``policy_seed * 1_000_003 + seed``
+    (when it has ``seed()``), so every arm draws from the same random stream: the
+    ``n=1`` arm and the base arm then play identical episodes.
+
+    Args:
+        make_env: ``() -> env`` or an env.
+        policy: the frozen policy the arms propose from (reseeded per episode).
+        arms: objects with ``name`` and ``choose(obs)`` (see :class:`Arm`).
+        seeds: reset seeds, the same for every arm.
+        success: ``"info"``, ``"survive"``, ``"terminate"`` or ``f(episode) -> bool``.
+        task: the task name stored in each record.
+        max_decisions: cut episodes after this many decisions.
+        stop_on_success: end an episode at the first ``info["success"]`` (saves
+            time; does not change success under ``success="info"``).
+        progress: show a progress bar per arm.
+    """
+    from tqdm.auto import tqdm
+
+    names = [getattr(a, "name", None) for a in arms]
+    for a, name in zip(arms, names, strict=True):
+        if not isinstance(name, str) or not callable(getattr(a, "choose", None)):
+            raise TypeError(f"arm of type {type(a).__name__} needs a str name and choose(obs); "
+                            "see sva_gym.evaluate.Arm")
+    if len(set(names)) != len(names):
+        raise ValueError(f"arm names must be unique, got {names}")
+    env = make_env if isinstance(make_env, gym.Env) else make_env()
+    is_success = success_fn(success)
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("no seeds to evaluate on")
+    records = []
+    for arm in arms:
+        for s in tqdm(seeds, desc=f"{task} {arm.name}".strip(), disable=not progress):
+            if callable(getattr(policy, "seed", None)):
+                policy.seed(policy_seed * 1_000_003 + s)
+            records.append(_run(env, arm, s, task, is_success, max_decisions, stop_on_success))
+    return EvalResults(records)
+
+
+# ---------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class ArmSummary:
+    arm: str
+    episodes: int
+    successes: int
+    rate: float
+    low: float
+    high: float
+    mean_length: float
+    invalid_steps: int
+    failed_episodes: int
+    propose_ms: float  # per decision
+    score_ms: float
+    choose_ms: float
+
+
+class EvalResults:
+    """Every :class:`EpisodeRecord` of an evaluation, with tables, plots and JSON."""
+
+    def __init__(self, records: Iterable[EpisodeRecord] = ()):
+        self.records: list[EpisodeRecord] = list(records)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __add__(self, other: EvalResults) -> EvalResults:
+        return EvalResults(self.records + other.records)
+
+    def __repr__(self) -> str:
+        return f"EvalResults({len(self.records)} episodes, arms={self.arms}, tasks={self.tasks})"
+
+    @property
+    def arms(self) -> list[str]:
+        return list(dict.fromkeys(r.arm for r in self.records))
+
+    @property
+    def tasks(self) -> list[str]:
+        return list(dict.fromkeys(r.task for r in self.records))
+
+    def select(self, arm: str | None = None, task: str | None = None) -> list[EpisodeRecord]:
+        return [r for r in self.records if (arm is None or r.arm == arm)
+                and (task is None or r.task == task)]
+
+    def success_rate(self, arm: str, task: str | None = None) -> float:
+        rs = self.select(arm, task)
+        if not rs:
+            raise KeyError(f"no episodes for arm {arm!r}" + (f" on {task!r}" if task else ""))
+        return sum(r.success for r in rs) / len(rs)
+
+    def summary(self, task: str | None = None) -> list[ArmSummary]:
+        """One row per arm (over all tasks when ``task`` is None), 95% Wilson intervals."""
+        out = []
+        for arm in self.arms:
+            rs = self.select(arm, task)
+            if not rs:
+                continue
+            wins = sum(r.success for r in rs)
+            lo, hi = wilson_interval(wins, len(rs))
+            dec = max(sum(r.decisions for r in rs), 1)
+            out.append(ArmSummary(
+                arm, len(rs), wins, wins / len(rs), lo, hi,
+                float(np.mean([r.length for r in rs])), sum(r.invalid_steps for r in rs),
+                len(rs) - wins, 1e3 * sum(r.propose_seconds for r in rs) / dec,
+                1e3 * sum(r.score_seconds for r in rs) / dec,
+                1e3 * sum(r.choose_seconds for r in rs) / dec,
+            ))
+        return out
+
+    def verifier_gap(self, oracle: str = "oracle", arm: str = "sva") -> float:
+        """Oracle success minus ``arm`` success (all tasks pooled)."""
+        return self.success_rate(oracle) - self.success_rate(arm)
+
+    def markdown(self, per_task: bool = True) -> str:
+        """The arms table: success, 95% CI, mean length, invalid steps, failures, latency."""
+        head = ("| arm | task | success | 95% CI | episodes | mean length | invalid steps | "
+                "failed episodes | ms/decision |\n|---|---|---:|---|---:|---:|---:|---:|---:|")
+        lines = [head]
+        groups = ([(t, t) for t in self.tasks] if per_task and len(self.tasks) > 1 else [])
+        groups.append((None, "all" if len(self.tasks) > 1 else (self.tasks[0] or "-")))
+        for task, label in groups:
+            for s in self.summary(task):
+                lines.append(
+                    f"| {s.arm} | {label} | {s.rate:.2f} | [{s.low:.2f}, {s.high:.2f}] | "
+                    f"{s.episodes} | {s.mean_length:.1f} | {s.invalid_steps} | "
+                    f"{s.failed_episodes} | {s.choose_ms:.1f} |")
+        return "\n".join(lines)
+
+    def to_json(self, path: str | os.PathLike | None = None, **extra: Any) -> str:
+        """Every raw episode outcome as JSON (written to ``path`` when given)."""
+        text = json.dumps({"format": "sva-gym/eval", "version": 1, **extra,
+                           "episodes": [asdict(r) for r in self.records]}, indent=1)
+        if path is not None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(text)
+        return text
+
+    @classmethod
+    def from_json(cls, source: str | os.PathLike) -> EvalResults:
+        """Read :meth:`to_json` output (a path or the JSON text itself)."""
+        text = str(source)
+        if not text.lstrip().startswith("{"):
+            text = Path(source).read_text()
+        data = json.loads(text)
+        if data.get("format") != "sva-gym/eval":
+            raise ValueError(f"not an sva-gym eval file: format {data.get('format')!r}, "
+                             "expected 'sva-gym/eval'")
+        names = {f.name for f in fields(EpisodeRecord)}
+        return cls(EpisodeRecord(**{k: v for k, v in r.items() if k in names})
+                   for r in data["episodes"])
+
+    def plot(self, path: str | os.PathLike, title: str = "success on held-out seeds") -> Path:
+        """Bar plot: success per arm (per task and pooled) with 95% intervals."""
+        plt = _pyplot()
+        groups = self.tasks + (["all"] if len(self.tasks) > 1 else [])
+        arms = self.arms
+        fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(groups) * len(arms) / 3), 3.4))
+        width = 0.8 / len(arms)
+        for j, arm in enumerate(arms):
+            rates, errs = [], [[], []]
+            for g in groups:
+                (s,) = [x for x in self.summary(None if g == "all" else g) if x.arm == arm]
+                rates.append(s.rate)
+                errs[0].append(s.rate - s.low)
+                errs[1].append(s.high - s.rate)
+            ax.bar(np.arange(len(groups)) + j * width, rates, width, yerr=errs, capsize=2,
+                   label=arm)
+        ax.set_xticks(np.arange(len(groups)) + 0.4 - width / 2, groups, fontsize=7)
+        ax.set(ylabel="success", ylim=(0, 1.05), title=title)
+        ax.legend(fontsize=6, ncol=4, loc="upper left")
+        return _save(fig, path)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    _pyplot().close(fig)
+    return path
+
+
+# ---------------------------------------------------------------- pass@k
+
+
+@dataclass
+class PassAtKResult:
+    """Successes per (task, seed) over ``rollouts`` rollouts each; pass@k per task and overall."""
+
+    rollouts: int
+    successes: dict[str, dict[int, int]]
+
+    @property
+    def ks(self) -> list[int]:
+        return [2**j for j in range(int(math.log2(self.rollouts)) + 1)]
+
+    def curve(self, task: str | None = None) -> dict[int, float]:
+        """Unbiased pass@k, mean over seeds (and over tasks, equally weighted, if ``None``)."""
+        tasks = [task] if task is not None else list(self.successes)
+        per = [{k: float(np.mean([pass_at_k(self.rollouts, c, k)
+                                  for c in self.successes[t].values()])) for k in self.ks}
+               for t in tasks]
+        return {k: float(np.mean([p[k] for p in per])) for k in self.ks}
+
+    def markdown(self) -> str:
+        ks = self.ks
+        lines = ["| task | " + " | ".join(f"pass@{k}" for k in ks) + " |",
+                 "|---" + "|---:" * len(ks) + "|"]
+        rows = list(self.successes) + (["overall"] if len(self.successes) > 1 else [])
+        for t in rows:
+            c = self.curve(None if t == "overall" else t)
+            lines.append(f"| {t} | " + " | ".join(f"{c[k]:.2f}" for k in ks) + " |")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"rollouts": self.rollouts,
+                "successes": {t: {str(s): c for s, c in d.items()}
+                              for t, d in self.successes.items()},
+                "curves": {t: self.curve(t) for t in self.successes}}
+
+    def plot(self, path: str | os.PathLike) -> Path:
+        plt = _pyplot()
+        fig, ax = plt.subplots(figsize=(4.8, 3.4))
+        for t in self.successes:
+            c = self.curve(t)
+            ax.plot(self.ks, [c[k] for k in self.ks], marker="o", label=t)
+        if len(self.successes) > 1:
+            c = self.curve()
+            ax.plot(self.ks, [c[k] for k in self.ks], "k--", marker="s", label="overall")
+        ax.set_xscale("log", base=2)
+        ax.set(xlabel="k", ylabel="pass@k", ylim=(0, 1.02),
+               title=f"pass@k of the frozen policy ({self.rollouts} rollouts/seed)")
+        ax.legend(fontsize=7)
+        return _save(fig, path)
+
+
+def pass_at_k_table(
+    make_env: Callable[[], gym.Env] | gym.Env,
+    policy: Any,
+    seeds: Iterable[int],
+    *,
+    rollouts: int = 16,
+    success: str | SuccessFn = "info",
+    task: str = "",
+    max_decisions: int | None = None,
+    stop_on_success: bool = True,
+    policy_seed: int = 0,
+    into: PassAtKResult | None = None,
+    progress: bool = False,
+) -> PassAtKResult:
+    """``rollouts`` episodes per seed from the frozen policy; successes per seed.
+
+    Pass ``into`` to add another task to an existing result.
+    """
+    from tqdm.auto import tqdm
+
+    if not isinstance(rollouts, int | np.integer) or rollouts < 1:
+        raise ValueError(f"rollouts must be an integer >= 1, got {rollouts!r}")
+    if into is not None and into.rollouts != rollouts:
+        raise ValueError(f"into has {into.rollouts} rollouts per seed, got rollouts={rollouts}")
+    result = into if into is not None else PassAtKResult(int(rollouts), {})
+    env = make_env if isinstance(make_env, gym.Env) else make_env()
+    arm, is_success = BaseArm(policy), success_fn(success)
+    counts = result.successes.setdefault(task, {})
+    for s in tqdm(list(seeds), desc=f"pass@k {task}".strip(), disable=not progress):
+        wins = 0
+        for r in range(rollouts):
+            if callable(getattr(policy, "seed", None)):
+                policy.seed((policy_seed * 1_000_003 + int(s)) * 1_000 + r)
+            wins += _run(env, arm, int(s), task, is_success, max_decisions,
+                         stop_on_success).success
+        counts[int(s)] = wins
+    return result
+
+
+# ---------------------------------------------------------------- no-MCTS targets
+
+
+def collect_rollout_returns(
+    make_env: Callable[[], gym.Env] | gym.Env,
+    policy: Any,
+    seeds: Iterable[int],
+    *,
+    num_candidates: int = 16,
+    rollouts_per_decision: int = 32,
+    rollout_depth: int = 10,
+    gamma: float = 0.99,
+    max_decisions: int | None = None,
+    stop_on_success: bool = False,
+    task: str = "",
+) -> tuple[ValueDataset, int]:
+    """The "without MCTS" dataset: plain policy-rollout returns as Q targets.
+
+    At every decision ``num_candidates`` candidates are sampled; they take turns
+    getting ``rollouts_per_decision`` rollouts in all (each: execute the
+    candidate, then ``rollout_depth`` policy decisions, from a snapshot), the
+    same simulator work per decision as an MCTS with that many simulations and
+    that depth. A candidate's target is the mean of its rollout returns; the
+    episode goes on with the best of them. Returns ``(dataset, env_steps)``.
+    """
+    env = make_env if isinstance(make_env, gym.Env) else make_env()
+    action_shape, discrete_n = candidate_layout(env.action_space)
+    ndim = len(action_shape)
+    ds, steps_total = ValueDataset(), 0
+    for ep, s in enumerate(seeds):
+        obs, _ = env.reset(seed=int(s))
+        done, decisions, success = False, 0, False
+        while not done and (max_decisions is None or decisions < max_decisions):
+            if stop_on_success and success:
+                break
+            cands = as_candidates(policy.sample(obs, num_candidates), num_candidates,
+                                  action_shape)
+            root = snapshot(env)
+            sums, counts = np.zeros(len(cands)), np.zeros(len(cands), int)
+            for r in range(rollouts_per_decision):
+                i = r % len(cands)
+                g, steps, _ = _rollout_return(env, policy, cands[i], rollout_depth, gamma, ndim)
+                steps_total += steps
+                sums[i] += g
+                counts[i] += 1
+                restore(env, root)
+            means = np.where(counts > 0, sums / np.maximum(counts, 1), -np.inf)
+            for i in np.flatnonzero(counts):
+                ds.append(Sample(obs=np.asarray(obs), action=np.asarray(cands[i]),
+                                 target=float(means[i]), visits=int(counts[i]), episode=ep,
+                                 step=decisions, seed=int(s), task=task))
+            ex = execute(env, cands[int(np.argmax(means))], action_ndim=ndim)
+            steps_total += ex.steps
+            obs, done, success = ex.obs, ex.done, success or ex.success
+            decisions += 1
+    if len(ds) and ds.info is not None:
+        ds.info = DatasetInfo(ds.info.obs_shape, ds.info.action_shape, discrete_n)
+    return ds, steps_total
+
+
+# ---------------------------------------------------------------- calibration
+
+
+def calibration_table(q_model: Any, dataset: ValueDataset, bins: int = 5) -> list[dict[str, float]]:
+    """Ensemble spread vs real error: ``|mean - target|`` per std-quantile bin.
+
+    ``dataset`` should hold samples the Q-model was not trained on (held-out
+    seeds). Returns one row per bin: std range, mean std, mean absolute error,
+    RMSE and count; a calibrated ensemble has error growing with std.
+    """
+    if len(dataset) == 0:
+        raise ValueError("calibration needs a non-empty held-out dataset")
+    mean, std = q_model.predict_batch(dataset.obs_array(), dataset.action_array())
+    err = np.abs(mean - dataset.targets())
+    edges = np.quantile(std, np.linspace(0, 1, bins + 1))
+    which = np.clip(np.searchsorted(edges, std, side="right") - 1, 0, bins - 1)
+    rows = []
+    for b in range(bins):
+        m = which == b
+        if not m.any():
+            continue
+        rows.append({"bin": b, "std_low": float(edges[b]), "std_high": float(edges[b + 1]),
+                     "mean_std": float(std[m].mean()), "mae": float(err[m].mean()),
+                     "rmse": float(np.sqrt((err[m] ** 2).mean())), "count": int(m.sum())})
+    return rows

@@ -1,0 +1,231 @@
+"""A RoboMonkey-style baseline: a candidate scorer trained with a pairwise preference loss.
+
+RoboMonkey reranks a policy's candidates with a reward model trained on
+preference pairs. Here the pairs come from the *same* searched data SVA uses:
+two candidates of the same search node, ordered by their MCTS Q-values. The
+scorer ``s(obs, action)`` is trained with the Bradley-Terry loss
+``-log sigmoid(s(winner) - s(loser))``, so it learns a ranking, not values.
+It has the ``predict(obs, candidates) -> (score, zeros)`` interface of a
+Q-model, so it plugs into :class:`~sva_gym.act.BestOfNPolicy` with the same
+proposals and the same N.
+
+>>> import numpy as np, sva_gym
+>>> ds = sva_gym.ValueDataset(
+...     sva_gym.Sample(obs=np.array([x]), action=np.array([a]), target=float(a), episode=i)
+...     for i, x in enumerate(np.linspace(-1, 1, 20)) for a in (-1.0, 1.0))
+>>> scorer = PreferenceScorer(epochs=30).fit(ds)
+>>> score, _ = scorer.predict(np.array([0.3]), np.array([[-1.0], [1.0]]))
+>>> bool(score[1] > score[0])
+True
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sva_gym.dataset import DatasetInfo, ValueDataset
+from sva_gym.errors import DatasetError, require_package
+
+__all__ = ["PreferenceScorer", "pairwise_loss", "preference_pairs"]
+
+
+def _torch():
+    return require_package("torch", extra="dev", package="torch==2.13.0")
+
+
+def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_per_state: int = 64,
+                     seed: int = 0) -> np.ndarray:
+    """``[P, 2]`` (winner, loser) sample indices: candidates of one state ordered by target.
+
+    Samples belong to the same state when they share episode, step, depth and
+    observation (every edge of one search node does). Pairs whose targets differ
+    by ``min_gap`` or less are dropped; at most ``max_pairs_per_state`` random
+    pairs are kept per state.
+
+    >>> from sva_gym import Sample
+    >>> ds = ValueDataset(Sample(obs=np.zeros(1), action=np.array([float(a)]), target=t)
+    ...                   for a, t in ((0, 1.0), (1, 3.0), (2, 2.0)))
+    >>> preference_pairs(ds).tolist()
+    [[1, 0], [2, 0], [1, 2]]
+    """
+    groups: dict[tuple, list[int]] = defaultdict(list)
+    for i, s in enumerate(dataset):
+        key = (s.task, s.episode, s.step, s.depth, np.asarray(s.obs, np.float64).tobytes())
+        groups[key].append(i)
+    rng = np.random.default_rng(seed)
+    targets = dataset.targets() if len(dataset) else np.zeros(0)
+    out = []
+    for idx in groups.values():
+        pairs = []
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                i, j = idx[a], idx[b]
+                if abs(targets[i] - targets[j]) <= min_gap:
+                    continue
+                pairs.append((i, j) if targets[i] > targets[j] else (j, i))
+        if len(pairs) > max_pairs_per_state:
+            pairs = [pairs[k] for k in rng.choice(len(pairs), max_pairs_per_state, replace=False)]
+        out.extend(pairs)
+    return np.asarray(out, np.int64).reshape(-1, 2)
+
+
+def pairwise_loss(winner_scores: Any, loser_scores: Any):
+    """Bradley-Terry loss ``mean(softplus(-(s_w - s_l)))`` (torch tensors in, scalar out)."""
+    torch = _torch()
+    return torch.nn.functional.softplus(-(winner_scores - loser_scores)).mean()
+
+
+class PreferenceScorer:
+    """An MLP ``s(obs, action)`` trained on preference pairs from searched samples.
+
+    Args:
+        hidden: MLP width.
+        layers: MLP depth.
+        epochs: passes over the pairs.
+        lr: AdamW learning rate.
+        batch_size: pairs per step.
+        min_gap: drop pairs whose Q-values differ by at most this.
+        max_pairs_per_state: cap on pairs from one search node.
+        seed: torch and sampling seed.
+        num_threads: torch CPU threads.
+    """
+
+    def __init__(self, *, hidden: int = 128, layers: int = 2, epochs: int = 20, lr: float = 1e-3,
+                 batch_size: int = 256, min_gap: float = 0.0, max_pairs_per_state: int = 64,
+                 seed: int = 0, num_threads: int = 1):
+        if epochs < 1 or hidden < 1 or layers < 1:
+            raise ValueError(f"epochs, hidden and layers must be >= 1, got {epochs}, {hidden}, "
+                             f"{layers}")
+        self.hidden, self.layers, self.epochs, self.lr = hidden, layers, epochs, lr
+        self.batch_size, self.min_gap, self.max_pairs_per_state = batch_size, min_gap, \
+            max_pairs_per_state
+        self.seed, self.num_threads = seed, num_threads
+        self.info: DatasetInfo | None = None
+        self.net = None
+        self.norm: dict[str, np.ndarray] = {}
+        self.history: list[float] = []
+        self.num_pairs = 0
+
+    def __repr__(self) -> str:
+        state = f"{self.num_pairs} pairs" if self.net is not None else "not fitted"
+        return f"PreferenceScorer(hidden={self.hidden}, layers={self.layers}, {state})"
+
+    def _features(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        n = len(actions)
+        o = (obs.reshape(n, -1) - self.norm["obs_mean"]) / self.norm["obs_std"]
+        a = actions.reshape(n, -1).astype(np.float64)
+        if self.info.discrete_n:
+            a = np.eye(self.info.discrete_n)[a.astype(np.int64)].reshape(n, -1)
+        else:
+            a = (a - self.norm["act_mean"]) / self.norm["act_std"]
+        return np.concatenate([o, a], axis=1).astype(np.float32)
+
+    def fit(self, dataset: ValueDataset) -> PreferenceScorer:
+        """Train on the pairs of ``dataset`` (see :func:`preference_pairs`); returns ``self``."""
+        torch = _torch()
+        pairs = preference_pairs(dataset, min_gap=self.min_gap,
+                                 max_pairs_per_state=self.max_pairs_per_state, seed=self.seed)
+        if len(pairs) == 0:
+            raise DatasetError(
+                "no preference pairs: the dataset needs at least two candidates with different "
+                "targets in the same state (collect it with SearchWrapper)"
+            )
+        self.info, self.num_pairs = dataset.info, len(pairs)
+        obs, act = dataset.obs_array(), dataset.action_array()
+        fo, fa = obs.reshape(len(obs), -1), act.reshape(len(act), -1)
+        self.norm = {"obs_mean": fo.mean(0), "obs_std": np.maximum(fo.std(0), 1e-6),
+                     "act_mean": fa.mean(0), "act_std": np.maximum(fa.std(0), 1e-6)}
+        prev = torch.get_num_threads()
+        torch.set_num_threads(self.num_threads)
+        try:
+            torch.manual_seed(self.seed)
+            x = torch.from_numpy(self._features(obs, act))
+            mods, d = [], x.shape[1]
+            for _ in range(self.layers):
+                mods += [torch.nn.Linear(d, self.hidden), torch.nn.GELU()]
+                d = self.hidden
+            self.net = torch.nn.Sequential(*mods, torch.nn.Linear(d, 1))
+            opt = torch.optim.AdamW(self.net.parameters(), lr=self.lr, weight_decay=1e-4)
+            p = torch.from_numpy(pairs)
+            gen = torch.Generator().manual_seed(self.seed)
+            self.history = []
+            for _ in range(self.epochs):
+                perm = torch.randperm(len(p), generator=gen)
+                total = 0.0
+                for start in range(0, len(p), self.batch_size):
+                    b = p[perm[start : start + self.batch_size]]
+                    s = self.net(x[b.reshape(-1)]).reshape(-1, 2)
+                    loss = pairwise_loss(s[:, 0], s[:, 1])
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(self.net.parameters(), 1.0)
+                    opt.step()
+                    total += loss.item() * len(b)
+                self.history.append(total / len(p))
+            self.net.eval()
+        finally:
+            torch.set_num_threads(prev)
+        return self
+
+    def predict(self, obs: Any, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(score [N], zeros [N])`` for ``N`` candidates of one state (one batch)."""
+        if self.net is None:
+            raise RuntimeError("this PreferenceScorer is not fitted; call fit(dataset)")
+        torch = _torch()
+        cands = np.asarray(candidates, np.float64)
+        obs = np.asarray(obs, np.float64)
+        if tuple(cands.shape[1:]) != tuple(self.info.action_shape):
+            raise ValueError(f"this scorer was trained on candidates of shape "
+                             f"{self.info.action_shape}, got {tuple(cands.shape[1:])}")
+        x = torch.from_numpy(self._features(np.broadcast_to(obs, (len(cands), *obs.shape)), cands))
+        prev = torch.get_num_threads()
+        torch.set_num_threads(self.num_threads)
+        try:
+            with torch.no_grad():
+                s = self.net(x).double().numpy().reshape(-1)
+        finally:
+            torch.set_num_threads(prev)
+        return s, np.zeros_like(s)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the scorer (weights, normalisation, shapes, settings) to one file."""
+        torch = _torch()
+        if self.net is None:
+            raise RuntimeError("this PreferenceScorer is not fitted; call fit(dataset)")
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"format": "sva-gym/preference", "version": 1, "info": self.info.to_json(),
+                    "settings": {k: getattr(self, k) for k in (
+                        "hidden", "layers", "epochs", "lr", "batch_size", "min_gap",
+                        "max_pairs_per_state", "seed", "num_threads")},
+                    "norm": {k: v.tolist() for k, v in self.norm.items()},
+                    "state_dict": self.net.state_dict(), "num_pairs": self.num_pairs}, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> PreferenceScorer:
+        torch = _torch()
+        data = torch.load(Path(path), weights_only=False)
+        if data.get("format") != "sva-gym/preference":
+            raise ValueError(f"{path} is not a PreferenceScorer file (format "
+                             f"{data.get('format')!r})")
+        self = cls(**data["settings"])
+        self.info = DatasetInfo.from_json(data["info"])
+        self.norm = {k: np.asarray(v) for k, v in data["norm"].items()}
+        self.num_pairs = data["num_pairs"]
+        x_dim = len(self.norm["obs_mean"]) + (
+            self.info.discrete_n * int(np.prod(self.info.action_shape, dtype=np.int64))
+            if self.info.discrete_n else len(self.norm["act_mean"]))
+        mods, d = [], x_dim
+        for _ in range(self.layers):
+            mods += [torch.nn.Linear(d, self.hidden), torch.nn.GELU()]
+            d = self.hidden
+        self.net = torch.nn.Sequential(*mods, torch.nn.Linear(d, 1))
+        self.net.load_state_dict(data["state_dict"])
+        self.net.eval()
+        return self

@@ -1,0 +1,284 @@
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sva_gym
+from sva_gym.bench import Settings, run_task, split_seeds
+from sva_gym.cli import main
+from sva_gym.envs import BanditEnv, CorridorEnv
+from sva_gym.evaluate import (
+    BaseArm,
+    BestOfNArm,
+    EpisodeRecord,
+    EvalResults,
+    OracleArm,
+    PassAtKResult,
+    VoteArm,
+    calibration_table,
+    collect_rollout_returns,
+    evaluate_arms,
+    majority_vote,
+    medoid,
+    pass_at_k_table,
+)
+from sva_gym.preference import PreferenceScorer, pairwise_loss, preference_pairs
+
+CARTPOLE_POLICY = str(Path(__file__).parents[1] / "examples" / "cartpole_policy.py") + ":make_policy"
+
+
+class Uniform:
+    """Uniform discrete candidates, reseedable."""
+
+    def __init__(self, n_actions, seed=0):
+        self.n_actions = n_actions
+        self.seed(seed)
+
+    def seed(self, seed):
+        self.rng = np.random.default_rng(seed)
+
+    def sample(self, obs, n):
+        return self.rng.integers(0, self.n_actions, size=n)
+
+
+class Fixed:
+    """Always proposes the same candidates, in order."""
+
+    def __init__(self, cands):
+        self.cands = np.asarray(cands)
+
+    def sample(self, obs, n):
+        return self.cands[:n]
+
+
+class TableScorer:
+    """A known Q: the value of candidate a is values[a]; std is constant."""
+
+    def __init__(self, values):
+        self.values = np.asarray(values, float)
+
+    def predict(self, obs, candidates):
+        c = np.asarray(candidates).astype(int)
+        return self.values[c], np.zeros(len(c))
+
+
+# ---------------------------------------------------------------- selection rules
+
+
+def test_majority_vote_picks_the_mode_and_the_first_on_ties():
+    assert majority_vote(np.array([3, 1, 1, 2, 1])) == 1
+    assert majority_vote(np.array([2, 0, 0, 2])) == 0  # tie 2 vs 0: 2 occurs first
+    assert majority_vote(np.array([[0, 1], [1, 1], [0, 1]])) == 0
+
+
+def test_medoid_of_known_points():
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.4, 0.4], [5.0, 5.0]])
+    assert medoid(pts) == 3
+    chunks = np.array([[[0.0], [0.0]], [[1.0], [1.0]], [[9.0], [9.0]]])  # [N, H, A]
+    assert medoid(chunks) == 1
+
+
+def test_vote_arm_uses_mode_for_integers_and_medoid_for_floats():
+    assert VoteArm(Fixed([1, 0, 0, 1, 0]), n=5).choose(None) == 0
+    pick = VoteArm(Fixed([[0.0], [2.0], [2.2], [9.0]]), n=4).choose(None)
+    assert pick.tolist() == [2.0]
+    with pytest.raises(ValueError, match="unknown rule 'mean'"):
+        VoteArm(Fixed([0]), rule="mean")
+
+
+def test_best_of_n_arm_picks_the_highest_q():
+    arm = BestOfNArm(Fixed([0, 2, 1]), TableScorer([0.0, 0.5, 1.0]), n=3, lambda_u=0,
+                     lambda_p=0)
+    assert arm.choose(np.zeros(1)) == 2
+    assert arm.score_seconds > 0 and arm.propose_seconds > 0
+
+
+def test_oracle_arm_picks_the_best_bandit_arm():
+    env = BanditEnv([0.0, 1.0, 0.5])
+    pi = Uniform(3)
+    oracle = OracleArm(pi, n=8, depth=0)
+    res = evaluate_arms(lambda: env, pi, [BaseArm(pi), oracle], seeds=range(6))
+    assert res.success_rate("oracle") == 1.0
+    assert all(r.length == 1 for r in res.select("oracle"))  # the look-ahead was undone
+    assert res.success_rate("base") < 1.0
+    assert res.verifier_gap("oracle", "base") > 0
+    with pytest.raises(RuntimeError, match="OracleArm needs the env"):
+        OracleArm(pi).choose(np.zeros(1))
+
+
+# ---------------------------------------------------------------- runner
+
+
+def test_n1_arm_and_base_play_identical_episodes():
+    env = CorridorEnv(length=4, max_steps=12)
+    pi = Uniform(2)
+    arms = [BaseArm(pi), BestOfNArm(pi, TableScorer([0.0, 1.0]), n=1, name="n1"),
+            BestOfNArm(pi, TableScorer([0.0, 1.0]), n=4, lambda_p=0.0, name="sva")]
+    res = evaluate_arms(env, pi, arms, seeds=range(5))
+    base, n1 = res.select("base"), res.select("n1")
+    assert [(r.success, r.length) for r in base] == [(r.success, r.length) for r in n1]
+    assert res.success_rate("sva") == 1.0  # always "right" when any candidate is
+    assert sum(r.length for r in res.select("sva")) <= sum(r.length for r in base)
+
+
+def test_evaluate_arms_errors():
+    pi = Uniform(2)
+    with pytest.raises(ValueError, match="arm names must be unique"):
+        evaluate_arms(CorridorEnv(), pi, [BaseArm(pi), BaseArm(pi)], seeds=[0])
+    with pytest.raises(TypeError, match="needs a str name and choose"):
+        evaluate_arms(CorridorEnv(), pi, [object()], seeds=[0])
+    with pytest.raises(ValueError, match="no seeds"):
+        evaluate_arms(CorridorEnv(), pi, [BaseArm(pi)], seeds=[])
+
+
+def test_summary_table_and_json_round_trip(tmp_path):
+    pi = Uniform(2)
+    res = evaluate_arms(CorridorEnv(3, 6), pi, [BaseArm(pi), VoteArm(pi, n=3)], seeds=range(4),
+                        task="corridor")
+    rows = {s.arm: s for s in res.summary()}
+    wins = sum(r.success for r in res.select("base"))
+    assert rows["base"].successes == wins
+    assert (rows["base"].low, rows["base"].high) == sva_gym.wilson_interval(wins, 4)
+    assert "| base | corridor |" in res.markdown()
+    back = EvalResults.from_json(res.to_json(tmp_path / "arms.json"))
+    assert back.records == res.records
+    assert all(isinstance(r, EpisodeRecord) for r in back.records)
+    with pytest.raises(ValueError, match="not an sva-gym eval file"):
+        EvalResults.from_json('{"format": "other"}')
+    assert res.plot(tmp_path / "arms.png").stat().st_size > 0
+
+
+def test_pass_at_k_table_on_known_successes(tmp_path):
+    class EveryFourth:  # 1 success in every 4 rollouts on the bandit
+        calls = 0
+
+        def sample(self, obs, n):
+            self.calls += 1
+            return np.array([1 if self.calls % 4 == 0 else 0] * n)
+
+    res = pass_at_k_table(BanditEnv([0.0, 1.0]), EveryFourth(), seeds=[0, 1], rollouts=4,
+                          task="bandit")
+    assert res.successes == {"bandit": {0: 1, 1: 1}}
+    assert res.curve("bandit") == {1: 0.25, 2: 0.5, 4: 1.0}
+    assert "| bandit | 0.25 | 0.50 | 1.00 |" in res.markdown()
+    two = PassAtKResult(4, {"a": {0: 0}, "b": {0: 4}})
+    assert two.curve() == {1: 0.5, 2: 0.5, 4: 0.5}
+    assert "| overall | 0.50 |" in two.markdown()
+    assert json.loads(json.dumps(two.to_json()))["successes"] == {"a": {"0": 0}, "b": {"0": 4}}
+    with pytest.raises(ValueError, match="rollouts must be an integer >= 1"):
+        pass_at_k_table(BanditEnv([0.0, 1.0]), EveryFourth(), seeds=[0], rollouts=0)
+
+
+# ---------------------------------------------------------------- data for the ablations
+
+
+def test_rollout_returns_on_a_bandit_are_the_rewards():
+    ds, steps = collect_rollout_returns(BanditEnv([0.0, 1.0, 0.5]), Fixed([0, 1, 2]), seeds=[0],
+                                        num_candidates=3, rollouts_per_decision=3,
+                                        rollout_depth=2)
+    assert sorted(s.target for s in ds) == [0.0, 0.5, 1.0]
+    assert {int(s.action): s.target for s in ds} == {0: 0.0, 1: 1.0, 2: 0.5}
+    assert steps == 4  # three look-ahead steps and the real one
+    assert ds.info.discrete_n == 3
+
+
+def test_preference_pairs_and_loss():
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.array([float(o)]), action=np.array([float(a)]), target=t, step=o)
+        for o, a, t in ((0, 0, 1.0), (0, 1, 2.0), (1, 0, 5.0), (1, 1, 5.0))
+    )
+    assert preference_pairs(ds).tolist() == [[1, 0]]  # state 1 has a tie: no pair
+    torch = pytest.importorskip("torch")
+    low = pairwise_loss(torch.tensor([2.0]), torch.tensor([0.0]))
+    high = pairwise_loss(torch.tensor([0.0]), torch.tensor([2.0]))
+    assert math.isclose(float(low), math.log1p(math.exp(-2.0)), rel_tol=1e-6)
+    assert float(low) < float(high)
+
+
+def test_preference_scorer_ranks_a_known_pair():
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.array([x]), action=np.array([a]), target=float(a * np.sign(x)),
+                       episode=i)
+        for i, x in enumerate(np.linspace(-1, 1, 20)) for a in (-1.0, 1.0)
+    )
+    scorer = PreferenceScorer(epochs=60, hidden=32).fit(ds)
+    right, _ = scorer.predict(np.array([0.8]), np.array([[-1.0], [1.0]]))
+    left, _ = scorer.predict(np.array([-0.8]), np.array([[-1.0], [1.0]]))
+    assert right[1] > right[0] and left[0] > left[1]
+    with pytest.raises(sva_gym.DatasetError, match="no preference pairs"):
+        PreferenceScorer().fit(ds[:1])
+
+
+def test_calibration_table_bins_by_std():
+    class KnownQ:
+        def predict_batch(self, obs, actions):
+            return np.zeros(len(obs)), np.arange(len(obs), dtype=float)
+
+    ds = sva_gym.ValueDataset(sva_gym.Sample(obs=np.zeros(1), action=np.zeros(1), target=float(t))
+                              for t in range(4))
+    rows = calibration_table(KnownQ(), ds, bins=2)
+    assert [r["count"] for r in rows] == [2, 2]
+    assert [r["mae"] for r in rows] == [0.5, 2.5]
+    with pytest.raises(ValueError, match="non-empty held-out dataset"):
+        calibration_table(KnownQ(), sva_gym.ValueDataset(), bins=2)
+
+
+def test_split_seeds():
+    assert split_seeds(range(10)) == ([0, 1, 2, 3, 4, 5], [6, 7, 8, 9])
+    with pytest.raises(ValueError, match="cannot be split 3:2"):
+        split_seeds([0])
+
+
+def test_run_task_rejects_held_out_validation_seeds():
+    with pytest.raises(ValueError, match="validation seeds \\[4\\] are held-out"):
+        run_task(CorridorEnv, Uniform(2), Settings(seeds=(0, 1, 2, 3, 4), val_seeds=(4,)))
+    with pytest.raises(ValueError, match="unknown arms \\['magic'\\]"):
+        run_task(CorridorEnv, Uniform(2), Settings(arms=("magic",)))
+
+
+# ---------------------------------------------------------------- CLI smoke (CartPole)
+
+CARTPOLE = ["--env", "CartPole-v1", "--env-kwargs", '{"max_episode_steps": 20}',
+            "--policy", CARTPOLE_POLICY, "--success", "survive", "--quiet"]
+TINY = ["--seeds", "0:5", "--num-candidates", "4", "--num-simulations", "4",
+        "--rollout-depth", "4", "--n", "2", "--oracle-depth", "1", "--epochs", "2"]
+
+
+def test_cli_passk(tmp_path, capsys):
+    assert main(["passk", *CARTPOLE, "--seeds", "0:2", "--rollouts", "2",
+                 "--json", str(tmp_path / "p.json"), "--plot", str(tmp_path / "p.png")]) == 0
+    assert "| task | pass@1 | pass@2 |" in capsys.readouterr().out
+    data = json.loads((tmp_path / "p.json").read_text())
+    assert set(data["successes"]["CartPole-v1"]) == {"0", "1"}
+    assert (tmp_path / "p.png").stat().st_size > 0
+
+
+def test_cli_eval_every_arm(tmp_path, capsys):
+    assert main(["eval", *CARTPOLE, *TINY, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    res = EvalResults.from_json(tmp_path / "arms.json")
+    assert res.arms == ["base", "sva", "no-mcts", "vote", "n1", "preference", "oracle"]
+    assert sorted({r.seed for r in res.records}) == [3, 4]  # held out: the last 2 of 5
+    assert "Verifier gap" in out and (tmp_path / "arms.png").exists()
+
+
+def test_cli_scale_and_calibrate(tmp_path, capsys):
+    assert main(["scale", *CARTPOLE, *TINY, "--ns", "1,2", "--out", str(tmp_path / "s")]) == 0
+    assert "| N | success |" in capsys.readouterr().out
+    assert (tmp_path / "s" / "scale.png").exists()
+    assert main(["calibrate", *CARTPOLE, *TINY, "--val-seeds", "100:101", "--calib-seeds", "1",
+                 "--calib-decisions", "3", "--lambda-u-grid", "0,1", "--lambda-p-grid", "0",
+                 "--out", str(tmp_path / "c")]) == 0
+    out = capsys.readouterr().out
+    assert "lambda sweep" in out and "Calibration" in out
+
+
+def test_cli_errors(capsys):
+    assert main(["eval", *CARTPOLE, *TINY, "--arms", "base,magic", "--out", "x"]) == 2
+    assert "unknown arms ['magic']" in capsys.readouterr().err
+    assert main(["calibrate", *CARTPOLE, *TINY, "--out", "x"]) == 2
+    assert "needs --val-seeds" in capsys.readouterr().err
+    assert main(["bench", "nosuch", "--out", "x"]) == 2
+    assert "unknown suite 'nosuch'" in capsys.readouterr().err
