@@ -8,6 +8,7 @@ at termination or truncation.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,6 +25,8 @@ __all__ = [
     "as_candidates",
     "candidate_layout",
     "execute",
+    "finite_obs",
+    "instability_probe",
     "run_episode",
     "success_fn",
 ]
@@ -101,6 +104,47 @@ def _success_in(info: dict[str, Any]) -> bool:
         return False
 
 
+def finite_obs(obs: Any) -> bool:
+    """False when a numeric observation (array, or dict/tuple of arrays) holds NaN or inf."""
+    if isinstance(obs, np.ndarray):
+        return obs.dtype.kind not in "fc" or math.isfinite(np.add.reduce(obs, None))
+    if isinstance(obs, dict):
+        return all(finite_obs(v) for v in obs.values())
+    if isinstance(obs, tuple | list):
+        return all(finite_obs(v) for v in obs)
+    if isinstance(obs, float | np.floating):
+        return math.isfinite(obs)
+    return True
+
+
+def instability_probe(env: gym.Env) -> Callable[[], int] | None:
+    """A counter that goes up when the simulator under ``env`` reports instability, or None.
+
+    MuJoCo envs (``env.unwrapped.data``): the BADQPOS/BADQVEL/BADQACC warning
+    counts (MuJoCo silently resets the state after them); Meta-World's
+    ``_did_see_sim_exception`` flag. Duck-typed: no simulator is imported.
+    """
+    base = env.unwrapped
+    stats = []
+    mujoco = sys.modules.get("mujoco")
+    warning = getattr(getattr(base, "data", None), "warning", None)
+    if mujoco is not None and warning is not None:
+        try:
+            w = mujoco.mjtWarning
+            stats = [warning[int(k)] for k in (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC)]
+        except (AttributeError, IndexError, TypeError):
+            stats = []
+    flag = hasattr(base, "_did_see_sim_exception")
+    if not stats and not flag:
+        return None
+
+    def count() -> int:
+        n = sum(int(s.number) for s in stats)
+        return n + (1 << 40 if flag and base._did_see_sim_exception else 0)
+
+    return count
+
+
 def execute(
     env: gym.Env,
     candidate: np.ndarray,
@@ -108,11 +152,24 @@ def execute(
     action_ndim: int,
     gamma: float = 1.0,
     step_time: list[float] | None = None,
+    guard: bool = False,
+    probe: Callable[[], int] | None = None,
 ) -> Execution:
     """Run ``candidate`` in ``env``: one step, or a chunk step by step until done.
 
+    Args:
+        env: the env.
+        candidate: one action ``[*action_shape]`` or a chunk ``[H, *action_shape]``.
+        action_ndim: ``len(action_shape)``.
+        gamma: discount per step for ``Execution.reward``.
+        step_time: a one-element list that the time spent in ``env.step`` is added to.
+        guard: also turn an exception raised by ``env.step`` and a ``probe`` increase
+            into :class:`EnvError` (the original exception is its ``__cause__``).
+        probe: an :func:`instability_probe` counter, read around each step when guarded.
+
     Raises:
-        EnvError: the env returned a NaN or infinite reward.
+        EnvError: the env returned a NaN or infinite reward (or, guarded, raised or went
+            unstable). ``exc.steps`` is the number of steps that completed before.
     """
     chunk = candidate if np.ndim(candidate) == action_ndim + 1 else candidate[None]
     total, raw, disc = 0.0, 0.0, 1.0
@@ -121,17 +178,37 @@ def execute(
     terminated = truncated = False
     info: dict[str, Any] = {}
     steps = 0
+    clock = time.perf_counter
     for action in chunk:
-        t0 = time.perf_counter()
-        obs, r, terminated, truncated, info = env.step(action)
+        before = probe() if guard and probe is not None else 0
+        t0 = clock()
+        if guard:
+            try:
+                obs, r, terminated, truncated, info = env.step(action)
+            except Exception as exc:  # noqa: BLE001 - any simulator error fails the branch
+                if step_time is not None:
+                    step_time[0] += clock() - t0
+                err = EnvError(
+                    f"env.step raised {type(exc).__name__}: {exc} after {steps} steps of a candidate"
+                )
+                err.steps = steps
+                raise err from exc
+        else:
+            obs, r, terminated, truncated, info = env.step(action)
         if step_time is not None:
-            step_time[0] += time.perf_counter() - t0
+            step_time[0] += clock() - t0
         r = float(r)
         if not math.isfinite(r):
-            raise EnvError(
+            err = EnvError(
                 f"env returned a non-finite reward {r!r} after {steps} steps of a candidate; "
                 "the search cannot back up NaN/inf returns (check the env for instability)"
             )
+            err.steps = steps
+            raise err
+        if guard and probe is not None and probe() > before:
+            err = EnvError(f"the simulator went unstable after {steps} steps of a candidate")
+            err.steps = steps
+            raise err
         total += disc * r
         raw += r
         disc *= gamma

@@ -8,6 +8,13 @@ The search knows nothing about Gymnasium: it calls three callbacks,
 
 so it can be tested on a bandit with no env at all.
 :class:`~sva_gym.wrapper.SearchWrapper` supplies the env-backed callbacks.
+
+A callback may raise :class:`BranchFailed` when the simulator fails on a branch
+(raises, returns NaN/inf, goes unstable): a failed ``transition`` marks the edge
+failed (never selected again, never backed up), a failed ``evaluate`` keeps the
+new node but backs nothing up; the reason is recorded in ``tree.failures`` and
+the search goes on. A node whose every edge failed fails its incoming edge; when
+every root edge has failed the search stops early.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import numpy as np
 from sva_gym.tree import Tree
 
 __all__ = [
+    "BranchFailed",
     "SearchCallbacks",
     "Transition",
     "backup",
@@ -45,6 +53,19 @@ class Transition:
     terminal: bool
     steps: int = 1
     info: dict[str, Any] = field(default_factory=dict)
+
+
+class BranchFailed(Exception):
+    """Raised by a search callback when the simulator failed on this branch.
+
+    Args:
+        reason: a short description, recorded in ``tree.failures``
+            (e.g. ``"non-finite reward nan after 3 steps"``).
+    """
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
 
 
 class SearchCallbacks(Protocol):
@@ -101,13 +122,62 @@ def _edge_values(tree: Tree, node: int, normalize: bool) -> np.ndarray:
     return q
 
 
+def _np_sum(xs: list[float]) -> float:
+    """``np.sum`` of a short float list, bit for bit (numpy's pairwise order), in plain Python."""
+    n = len(xs)
+    if n < 8:
+        r = 0.0
+        for x in xs:
+            r += x
+        return r
+    if n > 128:
+        return float(np.sum(np.asarray(xs, np.float64)))
+    r = xs[:8]
+    i, stop = 8, n - n % 8
+    while i < stop:
+        for j in range(8):
+            r[j] += xs[i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        res += xs[i]
+        i += 1
+    return res
+
+
 def select_child(tree: Tree, node: int, c_puct: float, normalize: bool = True) -> int:
-    """The edge of ``node`` with the highest PUCT score (lowest index on ties)."""
-    n = tree.num_actions[node]
-    scores = puct_scores(
-        _edge_values(tree, node, normalize), tree.prior[node, :n], tree.visits[node, :n], c_puct
-    )
-    return int(np.argmax(scores))
+    """The edge of ``node`` with the highest PUCT score (lowest index on ties).
+
+    Failed edges are never selected; returns ``-1`` when every edge has failed.
+    Computes exactly what ``argmax(puct_scores(_edge_values(...)))`` gives, in
+    plain Python (numpy costs more than the arithmetic on a handful of edges).
+    """
+    n = int(tree.num_actions[node])
+    visits = tree.visits[node, :n].tolist()
+    q = tree.q[node, :n].tolist()
+    prior = tree.prior[node, :n].tolist()
+    total = sum(visits)
+    if total > 0:
+        fill = _np_sum([qa * va for qa, va in zip(q, visits, strict=True) if va > 0]) / total
+    else:
+        v = float(tree.value[node])
+        fill = v if math.isfinite(v) else 0.0
+    lo, hi = tree.q_min, tree.q_max
+    scale = normalize and hi > lo
+    sq = math.sqrt(max(total, 1))
+    failed = tree.failed[node, :n]
+    dead = failed.tolist() if failed.any() else None
+    best, best_a = -math.inf, -1
+    for a in range(n):
+        if dead is not None and dead[a]:
+            continue
+        qa = q[a] if visits[a] > 0 else fill
+        if scale:
+            qa = (qa - lo) / (hi - lo)
+        score = qa + c_puct * prior[a] * sq / (1.0 + visits[a])
+        if score > best or best_a < 0:
+            best, best_a = score, a
+    return best_a
 
 
 def backup(tree: Tree, path: list[tuple[int, int]], leaf_value: float) -> None:
@@ -117,12 +187,18 @@ def backup(tree: Tree, path: list[tuple[int, int]], leaf_value: float) -> None:
     on the path are discounted into the value seen from every edge above them.
     Then ``n += 1`` and ``Q += (G - Q) / n``.
     """
+    reward, discount, visits, q = tree.reward, tree.discount, tree.visits, tree.q
+    lo, hi = tree.q_min, tree.q_max
     g = float(leaf_value)
     for node, a in reversed(path):
-        g = tree.reward[node, a] + tree.discount[node, a] * g
-        tree.visits[node, a] += 1
-        tree.q[node, a] += (g - tree.q[node, a]) / tree.visits[node, a]
-        tree.update_bounds(float(tree.q[node, a]))
+        g = reward.item(node, a) + discount.item(node, a) * g
+        n = visits.item(node, a) + 1
+        visits[node, a] = n
+        qa = q.item(node, a)
+        qa += (g - qa) / n
+        q[node, a] = qa
+        lo, hi = min(lo, qa), max(hi, qa)
+    tree.q_min, tree.q_max = lo, hi
 
 
 def run_mcts(
@@ -140,6 +216,7 @@ def run_mcts(
     down to an edge never executed, executes it (``transition``), expands the
     new node (``propose``: one policy call), evaluates it (``evaluate``: a
     rollout) unless it is terminal, and backs the return up the path.
+    A simulation whose branch fails (:class:`BranchFailed`) backs nothing up.
     """
     if num_simulations < 1:
         raise ValueError(f"num_simulations must be >= 1, got {num_simulations}")
@@ -148,15 +225,27 @@ def run_mcts(
         raise ValueError("the tree has no root; add one with tree.add_node(state, obs)")
     if not tree.is_expanded(root):
         tree.expand(root, *callbacks.propose(tree.states[root], tree.observations[root]))
+    children, terminal = tree.children, tree.terminal
     for _ in range(num_simulations):
         node, path = root, []
+        value: float | None = None
         while True:
             a = select_child(tree, node, c_puct, normalize_q)
+            if a < 0:  # every edge below ``node`` failed: so has the edge into it
+                if path:
+                    tree.mark_failed(*path[-1], "every candidate below failed")
+                break
             path.append((node, a))
-            child = int(tree.children[node, a])
+            if tree.children is not children:  # the arrays grew
+                children, terminal = tree.children, tree.terminal
+            child = int(children[node, a])
             if child == Tree.UNVISITED:
                 cand = tree.candidates[node][a]
-                t = callbacks.transition(tree.states[node], cand)
+                try:
+                    t = callbacks.transition(tree.states[node], cand)
+                except BranchFailed as exc:
+                    tree.mark_failed(node, a, exc.reason)
+                    break
                 child = tree.add_node(t.state, t.obs, node, a)
                 tree.reward[node, a] = t.reward
                 tree.discount[node, a] = t.discount
@@ -165,12 +254,19 @@ def run_mcts(
                     value = 0.0
                 else:
                     tree.expand(child, *callbacks.propose(t.state, t.obs))
-                    value = float(callbacks.evaluate(t.state, t.obs))
+                    try:
+                        value = float(callbacks.evaluate(t.state, t.obs))
+                    except BranchFailed as exc:
+                        tree.failures.append((child, -1, f"rollout: {exc.reason}"))
+                        break
                     tree.value[child] = value
                 break
-            if tree.terminal[node, a]:
+            if terminal[node, a]:
                 value = 0.0
                 break
             node = child
-        backup(tree, path, value)
+        if value is not None:
+            backup(tree, path, value)
+        elif tree.failed[root, : tree.num_actions[root]].all():
+            break
     return tree

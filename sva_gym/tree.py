@@ -4,8 +4,10 @@ Edge ``(node, a)`` is candidate ``a`` of ``node``. Per edge the tree keeps
 ``visits`` n(s,a), ``q`` Q(s,a) (a running mean of backed-up returns),
 ``prior`` P(s,a), ``reward`` (the discounted reward collected while executing
 the candidate, chunks included), ``discount`` (gamma to the power of the env
-steps it took) and ``terminal``. Per node it keeps the simulator snapshot, the
-observation, the candidates and the rollout value. Arrays grow by doubling, so
+steps it took), ``terminal`` and ``failed`` (the simulator raised, returned
+NaN/inf or went unstable while executing the edge; such an edge is never
+selected or backed up, and its reason is in ``failures``). Per node it keeps
+the simulator snapshot, the observation, the candidates and the rollout value. Arrays grow by doubling, so
 a search of ``S`` simulations costs ``O(S * A)`` numbers plus ``S`` snapshots.
 """
 
@@ -25,7 +27,7 @@ class Tree:
 
     Shapes (``M`` = allocated nodes, ``A`` = ``max_children``):
     ``children``, ``visits``, ``q``, ``prior``, ``reward``, ``discount``,
-    ``terminal``: ``[M, A]``; ``num_actions``, ``parent``, ``parent_action``,
+    ``terminal``, ``failed``: ``[M, A]``; ``num_actions``, ``parent``, ``parent_action``,
     ``depth``, ``value``: ``[M]``.
     """
 
@@ -45,12 +47,18 @@ class Tree:
     parent_action: np.ndarray
     depth: np.ndarray
     value: np.ndarray
+    failed: np.ndarray | None = None
     states: list[Any] = field(default_factory=list)
     observations: list[Any] = field(default_factory=list)
     candidates: list[np.ndarray | None] = field(default_factory=list)
     num_nodes: int = 0
     q_min: float = np.inf
     q_max: float = -np.inf
+    failures: list[tuple[int, int, str]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.failed is None:
+            self.failed = np.zeros(self.children.shape, bool)
 
     @classmethod
     def empty(cls, max_children: int, capacity: int = 64) -> Tree:
@@ -73,7 +81,7 @@ class Tree:
         )
 
     _EDGE_FIELDS: ClassVar[tuple[str, ...]] = (
-        "children", "visits", "q", "prior", "reward", "discount", "terminal",
+        "children", "visits", "q", "prior", "reward", "discount", "terminal", "failed",
     )
     _NODE_FIELDS: ClassVar[tuple[str, ...]] = (
         "num_actions", "parent", "parent_action", "depth", "value",
@@ -116,6 +124,11 @@ class Tree:
         self.num_actions[node] = n
         self.prior[node, :n] = priors
 
+    def mark_failed(self, node: int, action: int, reason: str) -> None:
+        """Mark edge ``(node, action)`` failed (never selected again) and record why."""
+        self.failed[node, action] = True
+        self.failures.append((int(node), int(action), str(reason)))
+
     def is_expanded(self, node: int) -> bool:
         return bool(self.num_actions[node] > 0)
 
@@ -154,6 +167,7 @@ class Tree:
         new.candidates = [self.candidates[i] for i in keep]
         new.num_nodes = k
         new.q_min, new.q_max = self.q_min, self.q_max
+        new.failures = [(int(index[n]), a, r) for n, a, r in self.failures if index[n] >= 0]
         return new
 
     def summary(self, node: int = ROOT_INDEX) -> dict[str, np.ndarray]:

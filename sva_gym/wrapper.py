@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.dataset import DatasetInfo, DatasetWriter, Sample, ValueDataset
-from sva_gym.errors import PolicyError
+from sva_gym.errors import EnvError, PolicyError
 from sva_gym.protocols import check_policy
 from sva_gym.rollout import (
     Episode,
@@ -25,9 +25,11 @@ from sva_gym.rollout import (
     as_candidates,
     candidate_layout,
     execute,
+    finite_obs,
+    instability_probe,
     success_fn,
 )
-from sva_gym.search import Transition, run_mcts
+from sva_gym.search import BranchFailed, Transition, run_mcts
 from sva_gym.snapshot import Snapshot, find_adapter, restore, snapshot
 from sva_gym.tree import Tree
 
@@ -71,14 +73,23 @@ class SearchStats:
     policy_seconds: float = 0.0
     snapshot_seconds: float = 0.0
     restore_seconds: float = 0.0
+    failed_branches: int = 0
+    failure_reasons: dict[str, int] = field(default_factory=dict)
+
+    def add_failure(self, reason: str) -> None:
+        """Count one failed branch; reasons are grouped by their text up to the first digit."""
+        self.failed_branches += 1
+        key = reason.split(" after ")[0][:120]
+        self.failure_reasons[key] = self.failure_reasons.get(key, 0) + 1
 
     @property
     def bookkeeping_seconds(self) -> float:
         """Search time spent outside env steps and policy calls (snapshots included)."""
         return self.search_seconds - self.step_seconds - self.policy_seconds
 
-    def as_dict(self) -> dict[str, float]:
+    def as_dict(self) -> dict[str, Any]:
         d = dict(vars(self))
+        d["failure_reasons"] = dict(self.failure_reasons)
         d["bookkeeping_seconds"] = self.bookkeeping_seconds
         return d
 
@@ -89,6 +100,16 @@ def unique_candidates(candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     >>> unique_candidates(np.array([1, 0, 1, 1]))
     (array([1, 0]), array([3, 1]))
     """
+    if candidates.ndim == 1 and candidates.dtype.kind in "iub":  # discrete: a dict is faster
+        seen: dict[Any, int] = {}
+        first_at: list[int] = []
+        for i, c in enumerate(candidates.tolist()):
+            if c in seen:
+                seen[c] += 1
+            else:
+                seen[c] = 1
+                first_at.append(i)
+        return candidates[first_at], np.fromiter(seen.values(), np.int64, len(seen))
     flat = candidates.reshape(len(candidates), -1)
     _, first, inverse, counts = np.unique(
         flat, axis=0, return_index=True, return_inverse=True, return_counts=True
@@ -98,11 +119,19 @@ def unique_candidates(candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _EnvCallbacks:
-    """The search callbacks backed by a real env; keeps timing counters."""
+    """The search callbacks backed by a real env; keeps timing counters.
+
+    With ``on_env_error="fail_branch"`` an env that raises, returns a NaN/inf
+    reward or observation, or goes unstable fails the branch
+    (:class:`~sva_gym.search.BranchFailed`) instead of the search.
+    """
 
     def __init__(self, w: SearchWrapper):
         self.w = w
         self.at: Snapshot | None = None  # the snapshot the env is known to be in
+        self.guard = w.on_env_error == "fail_branch"
+        self.probe = w._probe if self.guard else None
+        self.timer = [0.0]
 
     def _goto(self, state: Snapshot) -> None:
         if self.at is not state:
@@ -114,15 +143,33 @@ class _EnvCallbacks:
     def _sample(self, obs: Any, n: int) -> np.ndarray:
         w = self.w
         t0 = time.perf_counter()
-        raw = w.policy.sample(obs, n)
+        try:
+            raw = w.policy.sample(obs, n)
+        except Exception as exc:
+            w.stats.policy_seconds += time.perf_counter() - t0
+            raise _policy_error(exc, obs, n) from exc
         w.stats.policy_seconds += time.perf_counter() - t0
         w.stats.policy_calls += 1
-        return as_candidates(raw, n, w.action_shape)
+        try:
+            return as_candidates(raw, n, w.action_shape)
+        except PolicyError as exc:
+            exc.obs = obs
+            raise
 
     def _execute(self, cand: np.ndarray):
         w = self.w
-        timer = [0.0]
-        ex = execute(w.env, cand, action_ndim=len(w.action_shape), gamma=w.gamma, step_time=timer)
+        timer = self.timer
+        timer[0] = 0.0
+        try:
+            ex = execute(w.env, cand, action_ndim=len(w.action_shape), gamma=w.gamma,
+                         step_time=timer, guard=self.guard, probe=self.probe)
+        except EnvError as exc:
+            w.stats.step_seconds += timer[0]
+            w.stats.env_steps += getattr(exc, "steps", 0) + 1
+            if not self.guard:
+                raise
+            w.stats.add_failure(str(exc))
+            raise BranchFailed(str(exc)) from exc
         w.stats.step_seconds += timer[0]
         w.stats.env_steps += ex.steps
         return ex
@@ -136,6 +183,10 @@ class _EnvCallbacks:
     def transition(self, state: Snapshot, candidate: np.ndarray) -> Transition:
         self._goto(state)
         ex = self._execute(candidate)
+        if self.guard and not finite_obs(ex.obs):
+            reason = "env returned a non-finite observation (NaN or inf)"
+            self.w.stats.add_failure(reason)
+            raise BranchFailed(reason)
         t0 = time.perf_counter()
         snap = snapshot(self.w.env, _adapter=self.w._adapter)
         self.w.stats.snapshot_seconds += time.perf_counter() - t0
@@ -156,7 +207,21 @@ class _EnvCallbacks:
             obs = ex.obs
             if ex.done:
                 break
+        if self.guard and not finite_obs(obs):
+            reason = "env returned a non-finite observation (NaN or inf) in a rollout"
+            w.stats.add_failure(reason)
+            raise BranchFailed(reason)
         return g
+
+
+def _policy_error(exc: Exception, obs: Any, n: int) -> PolicyError:
+    """A :class:`PolicyError` for a policy that raised, carrying the offending ``obs``."""
+    if isinstance(exc, PolicyError):
+        err = exc
+    else:
+        err = PolicyError(f"policy.sample(obs, {n}) raised {type(exc).__name__}: {exc}")
+    err.obs = obs
+    return err
 
 
 class SearchWrapper(gym.Wrapper):
@@ -199,6 +264,12 @@ class SearchWrapper(gym.Wrapper):
         task: task name stored in samples (default: the env id).
         instruction: language instruction stored in samples (default:
             ``info["instruction"]`` from ``reset``, if any).
+        on_env_error: ``"fail_branch"`` (an env that raises, returns a NaN/inf
+            reward or observation, or goes unstable fails only that branch: the
+            edge is marked failed in the tree, nothing is backed up from it, and
+            the failure is counted in ``stats`` and in the samples' ``meta``) or
+            ``"raise"`` (the search raises :class:`~sva_gym.EnvError`; env
+            exceptions propagate). Either way the env is restored.
     """
 
     def __init__(
@@ -220,6 +291,7 @@ class SearchWrapper(gym.Wrapper):
         history_len: int = 4,
         task: str | None = None,
         instruction: str | None = None,
+        on_env_error: str = "fail_branch",
     ):
         super().__init__(env)
         check_policy(policy)
@@ -241,6 +313,10 @@ class SearchWrapper(gym.Wrapper):
             raise ValueError(
                 f"unknown prior {prior!r}; expected one of 'auto', 'log_prob', 'frequency', 'uniform'"
             )
+        if on_env_error not in ("fail_branch", "raise"):
+            raise ValueError(
+                f"unknown on_env_error {on_env_error!r}; expected one of 'fail_branch', 'raise'"
+            )
         if prior == "log_prob" and not callable(getattr(policy, "log_prob", None)):
             raise PolicyError(f"prior='log_prob' but policy {type(policy).__name__} has no log_prob(obs, candidates)")
         self._adapter = find_adapter(env)  # raises SnapshotUnsupportedError with advice
@@ -258,6 +334,8 @@ class SearchWrapper(gym.Wrapper):
         self.history_len = int(history_len)
         self.task = task if task is not None else (env.spec.id if env.spec else type(env.unwrapped).__name__)
         self.instruction = instruction
+        self.on_env_error = on_env_error
+        self._probe = instability_probe(env)
         self.action_shape, self.discrete_n = candidate_layout(env.action_space)
         self.stats = SearchStats()
         self.episode = -1
@@ -318,7 +396,14 @@ class SearchWrapper(gym.Wrapper):
             return np.full(len(uniq), 1.0 / len(uniq))
         if mode == "frequency":
             return counts / counts.sum()
-        lp = np.asarray(self.policy.log_prob(obs, uniq), np.float64).reshape(-1)
+        t0 = time.perf_counter()
+        try:
+            lp = self.policy.log_prob(obs, uniq)
+        except Exception as exc:
+            raise _policy_error(exc, obs, len(uniq)) from exc
+        finally:
+            self.stats.policy_seconds += time.perf_counter() - t0
+        lp = np.asarray(lp, np.float64).reshape(-1)
         if lp.shape != (len(uniq),) or not np.isfinite(lp).all():
             raise PolicyError(
                 f"policy.log_prob(obs, candidates) must return {len(uniq)} finite numbers, "
@@ -356,12 +441,21 @@ class SearchWrapper(gym.Wrapper):
             restore(self.env, root, _adapter=self._adapter)
             self.stats.restore_seconds += time.perf_counter() - t0
         summary = tree.summary()
+        ok = ~tree.failed[Tree.ROOT_INDEX, : len(summary["q_values"])]
+        if not ok.any():
+            self._tree = None
+            reasons = sorted({r for n, _, r in tree.failures if n == Tree.ROOT_INDEX})
+            raise EnvError(
+                f"every root candidate failed in the env ({len(summary['q_values'])} candidates): "
+                + "; ".join(reasons)
+            )
         if self.action_selection == "visits":
-            key = np.lexsort((-np.arange(len(summary["q_values"])), summary["q_values"], summary["visit_counts"]))
+            key = np.lexsort((-np.arange(len(summary["q_values"])), summary["q_values"],
+                              summary["visit_counts"], ok))
         else:
             visited = summary["visit_counts"] > 0
             q = np.where(visited, summary["q_values"], -np.inf)
-            key = np.lexsort((-np.arange(len(q)), summary["visit_counts"], q))
+            key = np.lexsort((-np.arange(len(q)), summary["visit_counts"], q, ok))
         index = int(key[-1])
         samples = self._samples(tree, before)
         if self.dataset is not None and samples:
@@ -403,16 +497,28 @@ class SearchWrapper(gym.Wrapper):
         fresh[: len(before)] -= before
         out = []
         instruction = self.instruction if self.instruction is not None else self._reset_instruction
-        real = list(self._history)[-self.history_len :] if self.history_len else []
-        hist_cache: dict[int, list[np.ndarray]] = {}
+        k = self.history_len
+        real = list(self._history)[-k:] if k else []
+        tails: dict[int, list[np.ndarray]] = {Tree.ROOT_INDEX: real}
+
+        def tail(node: int) -> list[np.ndarray]:
+            # the last k actions before ``node``: (real history + path to node)[-k:]
+            if node not in tails:
+                p, a = int(tree.parent[node]), int(tree.parent_action[node])
+                tails[node] = (tail(p) + [tree.candidates[p][a]])[-k:]
+            return tails[node]
+
+        failed_at: dict[int, int] = {}
+        for n, _, _ in tree.failures:
+            failed_at[n] = failed_at.get(n, 0) + 1
         for node, a in np.argwhere(fresh > 0):
             node, a = int(node), int(a)
-            if node not in hist_cache:
-                h = (real + self._path_actions(tree, node))[-self.history_len :] if self.history_len else []
-                hist_cache[node] = h
-            h = hist_cache[node]
+            h = tail(node) if k else []
             cand = tree.candidates[node][a]
             history = np.stack(h) if h and all(x.shape == cand.shape for x in h) else None
+            meta = {"root": node == Tree.ROOT_INDEX, "terminal": bool(tree.terminal[node, a])}
+            if node in failed_at:
+                meta["failures"] = failed_at[node]
             out.append(
                 Sample(
                     obs=np.asarray(tree.observations[node]),
@@ -427,7 +533,7 @@ class SearchWrapper(gym.Wrapper):
                     task=self.task,
                     instruction=instruction,
                     history=history,
-                    meta={"root": node == Tree.ROOT_INDEX, "terminal": bool(tree.terminal[node, a])},
+                    meta=meta,
                 )
             )
         return out

@@ -85,7 +85,8 @@ def test_nan_reward_raises_and_keeps_the_dataset_and_the_env(tmp_path):
     env.step(1)
     pos = env.unwrapped.pos
     env2 = sva_gym.SearchWrapper(NaNCorridor(length=5), RandomDiscrete(2, seed=1), num_candidates=4,
-                                 num_simulations=30, rollout_depth=3, dataset=ds)
+                                 num_simulations=30, rollout_depth=3, dataset=ds,
+                                 on_env_error="raise")  # the default, "fail_branch": test_faults.py
     env2.reset(seed=0)
     env2.step(1)
     with pytest.raises(sva_gym.EnvError, match="env returned a non-finite reward nan"):
