@@ -46,6 +46,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
+import json
 import math
 import os
 from collections import Counter
@@ -163,6 +164,19 @@ def backbone_hash(model_path: str | os.PathLike) -> str:
     return _hash_files(tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in files))
 
 
+def _load_tokenizer(path: Path):
+    """The tokenizer of a model directory; its ``tokenizer_class`` wins over the model type.
+
+    (transformers 5 picks the tokenizer of the model type, e.g. Qwen2Tokenizer
+    for a Qwen2 config, even when ``tokenizer_config.json`` names another.)
+    """
+    tf = _transformers()
+    conf = path / "tokenizer_config.json"
+    name = json.loads(conf.read_text()).get("tokenizer_class") if conf.is_file() else None
+    cls = getattr(tf, name, None) if isinstance(name, str) else None
+    return (cls or tf.AutoTokenizer).from_pretrained(path, local_files_only=True)
+
+
 def lora_targets(model: Any) -> list[str]:
     """LoRA target module names for ``model``: attention and MLP projections of its family.
 
@@ -228,8 +242,7 @@ class TransformerQModel:
         self.norm: dict[str, np.ndarray] = {}
         self.history: list[dict[str, float]] = []
         self.action_tokenizer: ActionTokenizer | None = None
-        tf = _transformers()
-        self.tokenizer = tf.AutoTokenizer.from_pretrained(cfg.model_path, local_files_only=True)
+        self.tokenizer = _load_tokenizer(Path(cfg.model_path))
         self._backbone_hash: str | None = None
 
     # -- network ------------------------------------------------------------------------
