@@ -34,6 +34,7 @@ from sva_gym.evaluate import (
     OracleArm,
     PassAtKResult,
     VoteArm,
+    advantage_targets,
     calibration_table,
     collect_rollout_returns,
     evaluate_arms,
@@ -73,6 +74,8 @@ class Settings:
     calib_seeds: int = 0  # held-out seeds searched for calibration (0: skip)
     calib_decisions: int = 10
     qmodel: dict[str, Any] = field(default_factory=dict)
+    q_targets: str = "advantage"  # "q" (raw returns) or "advantage" (centred per state)
+    frequency: str = "auto"  # log p term: "exact", "kde", "auto" (kde for float actions)
     stop_on_success: bool = True
     success: str = "info"
 
@@ -127,11 +130,13 @@ def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings,
     return ds, stats
 
 
-def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str) -> list[dict]:
+def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str,
+                  freq: str) -> list[dict]:
     rows = []
     for lu in s.lambda_u_grid:
         for lp in s.lambda_p_grid:
-            arm = BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, name="sva")
+            arm = BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
+                             name="sva")
             res = evaluate_arms(env, policy, [arm], s.val_seeds, success=s.success, task=task,
                                 stop_on_success=s.stop_on_success, policy_seed=1)
             rows.append({"lambda_u": lu, "lambda_p": lp, "val_success": res.success_rate("sva"),
@@ -170,9 +175,22 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     t0 = time.perf_counter()
     ds, out["search"] = search_dataset(env, policy, search_seeds, s, task=task)
     stage("search", t0)
+    if s.q_targets not in ("q", "advantage"):
+        raise ValueError(f"unknown q_targets {s.q_targets!r}; expected one of 'q', 'advantage'")
+    if s.frequency not in ("auto", "exact", "kde"):
+        raise ValueError(f"unknown frequency {s.frequency!r}; expected one of 'auto', 'exact', "
+                         "'kde'")
+    freq = s.frequency
+    if freq == "auto":
+        freq = "exact" if ds.info.discrete_n else "kde"
+    out["frequency_used"] = freq
+
+    def targets(d: ValueDataset) -> ValueDataset:
+        return advantage_targets(d) if s.q_targets == "advantage" else d
+
     q_hp = {"progress": False, **s.qmodel}
     t0 = time.perf_counter()
-    q = QModel(**q_hp).fit(ds)
+    q = QModel(**q_hp).fit(targets(ds))
     stage("fit_q", t0)
     models: dict[str, Any] = {"sva": q}
     if "no-mcts" in s.arms:
@@ -180,10 +198,10 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         ds_mc, steps = collect_rollout_returns(
             env, policy, search_seeds, num_candidates=s.num_candidates,
             rollouts_per_decision=s.num_simulations, rollout_depth=s.rollout_depth,
-            gamma=s.gamma, max_decisions=s.max_decisions, stop_on_success=s.stop_on_success,
+            gamma=s.gamma, max_decisions=s.max_decisions, step_budget=out["search"]["env_steps"],
             task=task)
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
-        models["no-mcts"] = QModel(**q_hp).fit(ds_mc)
+        models["no-mcts"] = QModel(**q_hp).fit(targets(ds_mc))
         stage("no_mcts_data_and_fit", t0)
     if "preference" in s.arms:
         t0 = time.perf_counter()
@@ -193,7 +211,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     lu, lp = s.lambda_u, s.lambda_p
     if s.val_seeds:
         t0 = time.perf_counter()
-        out["lambda_sweep"] = _lambda_sweep(env, policy, q, s, task)
+        out["lambda_sweep"] = _lambda_sweep(env, policy, q, s, task, freq)
         best = max(out["lambda_sweep"], key=lambda r: (r["val_success"],
                                                        (r["lambda_u"], r["lambda_p"]) == (lu, lp)))
         lu, lp = best["lambda_u"], best["lambda_p"]
@@ -201,11 +219,13 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     out["lambda_used"] = {"lambda_u": lu, "lambda_p": lp}
     builders = {
         "base": lambda: BaseArm(policy),
-        "sva": lambda: BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, name="sva"),
+        "sva": lambda: BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
+                                  name="sva"),
         "no-mcts": lambda: BestOfNArm(policy, models["no-mcts"], n=s.n, lambda_u=lu,
-                                      lambda_p=lp, name="no-mcts"),
+                                      lambda_p=lp, frequency=freq, name="no-mcts"),
         "vote": lambda: VoteArm(policy, n=s.n, name="vote"),
-        "n1": lambda: BestOfNArm(policy, q, n=1, lambda_u=lu, lambda_p=lp, name="n1"),
+        "n1": lambda: BestOfNArm(policy, q, n=1, lambda_u=lu, lambda_p=lp, frequency=freq,
+                                 name="n1"),
         "preference": lambda: BestOfNArm(policy, models["preference"], n=s.n, lambda_u=0.0,
                                          lambda_p=0.0, name="preference"),
         "oracle": lambda: OracleArm(policy, n=s.n, depth=s.oracle_depth, gamma=s.gamma),
@@ -220,7 +240,8 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         stage("arms", t0)
     if s.scale_ns:
         t0 = time.perf_counter()
-        arms = [BestOfNArm(policy, q, n=n, lambda_u=lu, lambda_p=lp, name=f"N={n}")
+        arms = [BestOfNArm(policy, q, n=n, lambda_u=lu, lambda_p=lp, frequency=freq,
+                           name=f"N={n}")
                 for n in s.scale_ns]
         res = evaluate_arms(env, policy, arms, held, success=s.success, task=task,
                             max_decisions=s.max_decisions, stop_on_success=s.stop_on_success,
@@ -232,7 +253,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         cal, cstats = search_dataset(env, policy, held[: s.calib_seeds], s,
                                      max_decisions=s.calib_decisions, task=task)
         out["calibration"] = {"samples": len(cal), "env_steps": cstats["env_steps"],
-                              "bins": calibration_table(q, cal)}
+                              "bins": calibration_table(q, targets(cal))}
         stage("calibration", t0)
     env.close()
     return out
@@ -266,13 +287,13 @@ PROFILES: dict[str, Settings] = {
         seeds=tuple(range(10)), val_seeds=tuple(range(500, 503)), passk_seeds=3,
         passk_rollouts=8, num_candidates=6, num_simulations=6, rollout_depth=3, n=8,
         oracle_depth=1, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1, calib_decisions=8,
-        lambda_u_grid=(0.0, 0.5), qmodel={"epochs": 30},
+        lambda_u_grid=(0.0, 0.5), lambda_p_grid=(0.1, 1.0, 3.0), qmodel={"epochs": 30},
     ),
     "full": Settings(
         seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,
         passk_rollouts=16, num_candidates=16, num_simulations=32, rollout_depth=5, n=16,
         oracle_depth=3, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4, calib_decisions=20,
-        qmodel={"epochs": 40},
+        lambda_p_grid=(0.1, 1.0, 3.0), qmodel={"epochs": 40},
     ),
 }
 

@@ -40,7 +40,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -63,12 +63,15 @@ __all__ = [
     "OracleArm",
     "PassAtKResult",
     "VoteArm",
+    "advantage_targets",
     "calibration_table",
     "collect_rollout_returns",
     "evaluate_arms",
+    "kde_log_frequency",
     "majority_vote",
     "medoid",
     "pass_at_k_table",
+    "state_groups",
 ]
 
 
@@ -123,20 +126,30 @@ class BestOfNArm(_Timed):
             :class:`~sva_gym.qmodel.QModel` or
             :class:`~sva_gym.preference.PreferenceScorer`).
         n, lambda_u, lambda_p: as in :class:`~sva_gym.act.BestOfNPolicy`.
+        frequency: ``"exact"`` (``p`` = exact-match frequency among the N, as in
+            ``BestOfNPolicy``) or ``"kde"`` (a kernel density among the N, see
+            :func:`kde_log_frequency`; for continuous candidates, which never match).
         name: the arm's name in tables.
     """
 
     def __init__(self, policy: Any, scorer: Any, *, n: int = 16, lambda_u: float = 0.1,
-                 lambda_p: float = 0.1, name: str = "sva"):
+                 lambda_p: float = 0.1, frequency: str = "exact", name: str = "sva"):
         super().__init__()
+        if frequency not in ("exact", "kde"):
+            raise ValueError(f"unknown frequency {frequency!r}; expected one of 'exact', 'kde'")
         self.best = BestOfNPolicy(policy, scorer, n=n, lambda_u=lambda_u, lambda_p=lambda_p)
-        self.name = name
+        self.frequency, self.name = frequency, name
 
     def choose(self, obs: Any) -> np.ndarray:
         t0 = time.perf_counter()
         cands = self.best.propose(obs)
         t1 = time.perf_counter()
-        pick = cands[self.best.score(obs, cands).best]  # n = 1 scores too: same path
+        sc = self.best.score(obs, cands)  # n = 1 scores too: same code path
+        total = sc.total
+        if self.frequency == "kde":
+            b = self.best
+            total = sc.mean - b.lambda_u * sc.std + b.lambda_p * kde_log_frequency(cands)
+        pick = cands[int(np.argmax(total))]
         self.propose_seconds += t1 - t0
         self.score_seconds += time.perf_counter() - t1
         return pick
@@ -643,6 +656,7 @@ def collect_rollout_returns(
     gamma: float = 0.99,
     max_decisions: int | None = None,
     stop_on_success: bool = False,
+    step_budget: int | None = None,
     task: str = "",
 ) -> tuple[ValueDataset, int]:
     """The "without MCTS" dataset: plain policy-rollout returns as Q targets.
@@ -652,17 +666,28 @@ def collect_rollout_returns(
     candidate, then ``rollout_depth`` policy decisions, from a snapshot), the
     same simulator work per decision as an MCTS with that many simulations and
     that depth. A candidate's target is the mean of its rollout returns; the
-    episode goes on with the best of them. Returns ``(dataset, env_steps)``.
+    episode goes on with the best of them. With ``step_budget`` the collection
+    stops once that many env steps are spent (pass the MCTS run's ``env_steps``
+    for an equal simulator budget); the seeds are cycled if they run out first.
+    Returns ``(dataset, env_steps)``.
     """
     env = make_env if isinstance(make_env, gym.Env) else make_env()
     action_shape, discrete_n = candidate_layout(env.action_space)
     ndim = len(action_shape)
     ds, steps_total = ValueDataset(), 0
-    for ep, s in enumerate(seeds):
+    seeds = [int(x) for x in seeds]
+    if not seeds:
+        raise ValueError("no seeds to collect rollout returns on")
+    order = (seeds if step_budget is None
+             else (seeds[i % len(seeds)] for i in range(10**9)))
+    for ep, s in enumerate(order):
+        if step_budget is not None and steps_total >= step_budget:
+            break
         obs, _ = env.reset(seed=int(s))
         done, decisions, success = False, 0, False
         while not done and (max_decisions is None or decisions < max_decisions):
-            if stop_on_success and success:
+            if (stop_on_success and success) or (step_budget is not None
+                                                 and steps_total >= step_budget):
                 break
             cands = as_candidates(policy.sample(obs, num_candidates), num_candidates,
                                   action_shape)
@@ -687,6 +712,56 @@ def collect_rollout_returns(
     if len(ds) and ds.info is not None:
         ds.info = DatasetInfo(ds.info.obs_shape, ds.info.action_shape, discrete_n)
     return ds, steps_total
+
+
+def state_groups(dataset: ValueDataset) -> list[list[int]]:
+    """Sample indices grouped by state: same task, episode, step, depth and observation."""
+    groups: dict[tuple, list[int]] = {}
+    for i, smp in enumerate(dataset):
+        key = (smp.task, smp.episode, smp.step, smp.depth,
+               np.asarray(smp.obs, np.float64).tobytes())
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
+
+
+def advantage_targets(dataset: ValueDataset, min_candidates: int = 2) -> ValueDataset:
+    """A new dataset whose targets are centred per state: ``Q(s, a) - mean_a' Q(s, a')``.
+
+    Best-of-N only compares candidates of one state, so the state value is of no
+    use to it, and it dominates the variance of raw returns. States with fewer
+    than ``min_candidates`` candidates are dropped.
+
+    >>> from sva_gym import Sample
+    >>> ds = ValueDataset(Sample(obs=np.zeros(1), action=np.array([float(a)]), target=t)
+    ...                   for a, t in ((0, 10.0), (1, 14.0)))
+    >>> [s.target for s in advantage_targets(ds)]
+    [-2.0, 2.0]
+    """
+    out = []
+    targets = dataset.targets() if len(dataset) else np.zeros(0)
+    for idx in state_groups(dataset):
+        if len(idx) < min_candidates:
+            continue
+        mean = float(targets[idx].mean())
+        out.extend(replace(dataset[i], target=float(targets[i] - mean)) for i in idx)
+    return ValueDataset(out, info=dataset.info)
+
+
+def kde_log_frequency(candidates: np.ndarray) -> np.ndarray:
+    """``[N]`` log density of each candidate among the N: a Gaussian kernel estimate.
+
+    The continuous counterpart of the exact-match frequency: bandwidth = median
+    pairwise L2 distance, so the result does not depend on the action scale.
+    Identical candidates give the exact-match frequency.
+
+    >>> kde_log_frequency(np.array([[0.0], [0.1], [5.0]])).argmax() in (0, 1)
+    True
+    """
+    flat = np.asarray(candidates, np.float64).reshape(len(candidates), -1)
+    d2 = ((flat[:, None, :] - flat[None, :, :]) ** 2).sum(-1)
+    off = d2[~np.eye(len(flat), dtype=bool)]
+    h2 = float(np.median(off)) if off.size and np.median(off) > 0 else 1.0
+    return np.log(np.exp(-0.5 * d2 / h2).mean(1))
 
 
 # ---------------------------------------------------------------- calibration

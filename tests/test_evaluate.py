@@ -17,9 +17,11 @@ from sva_gym.evaluate import (
     OracleArm,
     PassAtKResult,
     VoteArm,
+    advantage_targets,
     calibration_table,
     collect_rollout_returns,
     evaluate_arms,
+    kde_log_frequency,
     majority_vote,
     medoid,
     pass_at_k_table,
@@ -182,6 +184,35 @@ def test_rollout_returns_on_a_bandit_are_the_rewards():
     assert {int(s.action): s.target for s in ds} == {0: 0.0, 1: 1.0, 2: 0.5}
     assert steps == 4  # three look-ahead steps and the real one
     assert ds.info.discrete_n == 3
+
+
+def test_rollout_returns_respect_a_step_budget():
+    ds, steps = collect_rollout_returns(CorridorEnv(3, 6), Uniform(2), seeds=[0],
+                                        num_candidates=2, rollouts_per_decision=2,
+                                        rollout_depth=1, step_budget=30)
+    assert 30 <= steps < 30 + 6  # stops at the first decision boundary past the budget
+    assert len({s.episode for s in ds}) >= 2  # the one seed was cycled
+    with pytest.raises(ValueError, match="no seeds to collect"):
+        collect_rollout_returns(CorridorEnv(), Uniform(2), seeds=[])
+
+
+def test_advantage_targets_centre_each_state():
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.array([float(o)]), action=np.array([float(a)]), target=t, step=o)
+        for o, a, t in ((0, 0, 1.0), (0, 1, 3.0), (1, 0, 5.0), (2, 0, 7.0), (2, 1, 9.0))
+    )
+    adv = advantage_targets(ds)
+    assert [s.target for s in adv] == [-1.0, 1.0, -1.0, 1.0]  # the lone state 1 is dropped
+
+
+def test_kde_log_frequency_rewards_agreement_and_matches_exact_counts():
+    assert int(np.argmin(kde_log_frequency(np.array([[0.0], [0.2], [0.1], [9.0]])))) == 3
+    same = kde_log_frequency(np.array([[1.0], [1.0], [1.0], [1.0]]))
+    assert np.allclose(same, 0.0)  # all identical: frequency 1
+    assert BestOfNArm(Fixed([[0.0], [0.1], [5.0]]), TableScorer([0.0] * 6), n=3, lambda_u=0,
+                      lambda_p=1.0, frequency="kde").choose(None).tolist() in ([0.0], [0.1])
+    with pytest.raises(ValueError, match="unknown frequency 'knn'"):
+        BestOfNArm(Fixed([0]), TableScorer([0.0]), frequency="knn")
 
 
 def test_preference_pairs_and_loss():
