@@ -164,6 +164,7 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
 
 
 def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
+        q_targets=args.q_targets, frequency=args.frequency,
     from sva_gym.bench import render_report, run_task
 
     env = make_env(args.env, args.env_kwargs)
@@ -368,6 +369,11 @@ def _parser() -> argparse.ArgumentParser:
     sc.set_defaults(fn=_cmd_scale)
 
     ca = sub.add_parser("calibrate", help="Q-ensemble spread vs error; lambda_u/lambda_p sweep")
+        sp.add_argument("--q-targets", default="advantage", choices=("advantage", "q"),
+                        help="train on returns centred per state (advantage) or raw (q)")
+        sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),
+                        help="log p term: exact-match frequency or a kernel density (auto: "
+                             "kde for continuous actions)")
     pipeline_args(ca, "all seeds: search on the first 3/5, calibrate on the rest")
     ca.add_argument("--lambda-u-grid", default="0,0.1,0.5,2")
     ca.add_argument("--lambda-p-grid", default="0,0.1")
