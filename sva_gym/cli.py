@@ -18,7 +18,6 @@ import importlib
 import importlib.util
 import json
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -109,26 +108,32 @@ def _cmd_check_restore(args: argparse.Namespace) -> int:
 
 
 def _cmd_search(args: argparse.Namespace) -> int:
-    from sva_gym.dataset import ValueDataset
-    from sva_gym.wrapper import SearchWrapper
+    from sva_gym.parallel import SearchSettings, make_jobs, run_jobs
 
-    env = make_env(args.env, args.env_kwargs)
-    policy = make_policy(args.policy, env)
-    wrapper = SearchWrapper(
-        env, policy, num_candidates=args.num_candidates, num_simulations=args.num_simulations,
+    settings = SearchSettings(
+        num_candidates=args.num_candidates, num_simulations=args.num_simulations,
         rollout_depth=args.rollout_depth, gamma=args.gamma, c_puct=args.c_puct,
-        dataset=ValueDataset(), seed=args.policy_seed,
+        max_decisions=args.max_decisions, success=args.success, on_env_error=args.on_env_error,
     )
-    t0 = time.perf_counter()
-    episodes = wrapper.collect(args.seeds, success=args.success, out=args.out,
-                               max_decisions=args.max_decisions, progress=not args.quiet)
-    wall = time.perf_counter() - t0
-    st = wrapper.stats
-    print(f"searched {len(episodes)} episodes in {wall:.1f} s: success "
-          f"{sum(e.success for e in episodes)}/{len(episodes)}, {len(wrapper.dataset)} samples -> {args.out}")
-    print(f"env steps {st.env_steps} ({st.env_steps / max(st.search_seconds, 1e-9):.0f}/s in search); "
-          f"time in env {st.step_seconds:.1f} s, policy {st.policy_seconds:.1f} s, "
-          f"bookkeeping {st.bookkeeping_seconds:.1f} s")
+    tasks = [t for t in args.tasks.split(",") if t] if args.tasks else None
+    jobs = make_jobs(args.env, args.policy, args.seeds, tasks=tasks, task_kwarg=args.task_kwarg,
+                     env_kwargs=args.env_kwargs, policy_seed=args.policy_seed, settings=settings)
+    try:
+        sm = run_jobs(jobs, args.out, workers=args.workers, backend=args.backend,
+                      address=args.address, progress=not args.quiet, max_retries=args.max_retries)
+    except KeyboardInterrupt:
+        return 130
+    rate = sm.session_env_steps / max(sm.session_cpu_seconds, 1e-9)
+    print(f"searched {sm.episodes} episodes in {sm.wall_seconds:.1f} s: success "
+          f"{sm.successes}/{sm.episodes}, {sm.samples} samples -> {args.out}"
+          + (f" ({sm.resumed} jobs were already done)" if sm.resumed else ""))
+    print(f"env steps {sm.env_steps}; this session {sm.session_env_steps} "
+          f"({rate:.0f} per worker CPU-second); {sm.failed_branches} failed branches; "
+          f"per-job timings (env, policy, bookkeeping) in {args.out}/_sva_run/jobs/")
+    if sm.failed:
+        print(f"{len(sm.failed)} jobs failed (see {args.out}/_sva_run/logs/): {sm.failed[:10]}; "
+              "run the same command again to retry them", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -159,12 +164,12 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
         rollout_depth=args.rollout_depth, gamma=args.gamma, c_puct=args.c_puct,
         max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
         lambda_p=args.lambda_p, oracle_depth=args.oracle_depth, qmodel=hp,
+        q_targets=args.q_targets, frequency=args.frequency,
         stop_on_success=not args.no_stop_on_success, success=args.success, **fixed,
     )
 
 
 def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
-        q_targets=args.q_targets, frequency=args.frequency,
     from sva_gym.bench import render_report, run_task
 
     env = make_env(args.env, args.env_kwargs)
@@ -310,13 +315,25 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("search", help="collect a searched dataset")
     env_args(s)
     s.add_argument("--seeds", type=parse_seeds, required=True, help="e.g. 0:30")
-    s.add_argument("--out", required=True, help="dataset directory (shards are appended)")
+    s.add_argument("--out", required=True,
+                   help="dataset directory: one shard per job; rerun the same command to resume")
     s.add_argument("--num-candidates", type=int, default=16)
     s.add_argument("--num-simulations", type=int, default=32)
     s.add_argument("--rollout-depth", type=int, default=10)
     s.add_argument("--gamma", type=float, default=0.99)
     s.add_argument("--c-puct", type=float, default=2.0)
     s.add_argument("--max-decisions", type=int, default=None)
+    s.add_argument("--workers", type=int, default=1,
+                   help="parallel workers, one job (task, seed) each at a time; 0 = in this process")
+    s.add_argument("--backend", choices=("process", "ray"), default="process",
+                   help="local process pool, or Ray tasks (pip install \"sva-gym[ray]\")")
+    s.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
+    s.add_argument("--tasks", default=None,
+                   help="comma-separated task names, each passed to the env factory as --task-kwarg")
+    s.add_argument("--task-kwarg", default="env_name", help="the env factory's keyword for a task")
+    s.add_argument("--on-env-error", choices=("fail_branch", "raise"), default="fail_branch",
+                   help="a failing simulator branch is marked failed (default) or aborts the job")
+    s.add_argument("--max-retries", type=int, default=2, help="retries of a job whose worker died")
     s.set_defaults(fn=_cmd_search)
 
     t = sub.add_parser("train", help="fit a QModel on a dataset")
@@ -352,6 +369,11 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--oracle-depth", type=int, default=2,
                         help="policy decisions the oracle rolls out after each candidate")
         sp.add_argument("--epochs", type=int, default=None, help="QModel epochs")
+        sp.add_argument("--q-targets", default="advantage", choices=("advantage", "q"),
+                        help="train on returns centred per state (advantage) or raw (q)")
+        sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),
+                        help="log p term: exact-match frequency or a kernel density (auto: "
+                             "kde for continuous actions)")
         sp.add_argument("--no-stop-on-success", action="store_true",
                         help="run episodes to the end even after info['success']")
 
@@ -369,11 +391,6 @@ def _parser() -> argparse.ArgumentParser:
     sc.set_defaults(fn=_cmd_scale)
 
     ca = sub.add_parser("calibrate", help="Q-ensemble spread vs error; lambda_u/lambda_p sweep")
-        sp.add_argument("--q-targets", default="advantage", choices=("advantage", "q"),
-                        help="train on returns centred per state (advantage) or raw (q)")
-        sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),
-                        help="log p term: exact-match frequency or a kernel density (auto: "
-                             "kde for continuous actions)")
     pipeline_args(ca, "all seeds: search on the first 3/5, calibrate on the rest")
     ca.add_argument("--lambda-u-grid", default="0,0.1,0.5,2")
     ca.add_argument("--lambda-p-grid", default="0,0.1")
