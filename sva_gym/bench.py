@@ -38,6 +38,7 @@ from sva_gym.evaluate import (
     calibration_table,
     collect_rollout_returns,
     evaluate_arms,
+    pairwise_accuracy,
     pass_at_k_table,
 )
 from sva_gym.rollout import Episode, success_fn
@@ -253,7 +254,11 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         cal, cstats = search_dataset(env, policy, held[: s.calib_seeds], s,
                                      max_decisions=s.calib_decisions, task=task)
         out["calibration"] = {"samples": len(cal), "env_steps": cstats["env_steps"],
-                              "bins": calibration_table(q, targets(cal))}
+                              "bins": calibration_table(q, targets(cal)),
+                              "pairwise_accuracy": {
+                                  name: pairwise_accuracy(m, cal)[0]
+                                  for name, m in models.items()},
+                              "pairs": pairwise_accuracy(q, cal)[1]}
         stage("calibration", t0)
     env.close()
     return out
@@ -429,6 +434,14 @@ def render_report(report: dict[str, Any], out: Path) -> str:
             lines += [f"| {t['task']} | {b['bin']} | [{b['std_low']:.3f}, {b['std_high']:.3f}] | "
                       f"{b['mean_std']:.3f} | {b['mae']:.3f} | {b['rmse']:.3f} | {b['count']} |"
                       for b in t["calibration"]["bins"]]
+        lines += ["", "Within-state ranking on the same held-out samples (share of candidate "
+                  "pairs ordered as their MCTS Q-values; 0.5 = chance):", "",
+                  "| task | pairs | " + " | ".join(tasks[0]["calibration"]["pairwise_accuracy"])
+                  + " |", "|---|---:|" + "---:|" * len(tasks[0]["calibration"]["pairwise_accuracy"])]
+        for t in tasks:
+            acc = t["calibration"]["pairwise_accuracy"]
+            lines.append(f"| {t['task']} | {t['calibration']['pairs']} | "
+                         + " | ".join(f"{v:.2f}" for v in acc.values()) + " |")
         lines.append("")
     lines += ["### Budget", "", "| task | search eps | search successes | samples | "
               "MCTS env steps | no-MCTS env steps | stage seconds |", "|---|---:|---:|---:|---:|---:|---|"]

@@ -70,6 +70,7 @@ __all__ = [
     "kde_log_frequency",
     "majority_vote",
     "medoid",
+    "pairwise_accuracy",
     "pass_at_k_table",
     "state_groups",
 ]
@@ -765,6 +766,27 @@ def kde_log_frequency(candidates: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- calibration
+
+
+def pairwise_accuracy(scorer: Any, dataset: ValueDataset) -> tuple[float, int]:
+    """How often ``scorer`` orders two candidates of one state as their targets do.
+
+    Pairs with equal targets are skipped. Returns ``(accuracy, pairs)``; 0.5 is chance.
+    """
+    hits = total = 0
+    targets = dataset.targets() if len(dataset) else np.zeros(0)
+    for idx in state_groups(dataset):
+        if len(idx) < 2:
+            continue
+        obs = np.asarray(dataset[idx[0]].obs)
+        cands = np.stack([np.asarray(dataset[i].action) for i in idx])
+        pred = np.asarray(scorer.predict(obs, cands)[0], np.float64)
+        t = targets[idx]
+        dt, dp = t[:, None] - t[None, :], pred[:, None] - pred[None, :]
+        upper = np.triu(np.ones_like(dt, dtype=bool), 1) & (dt != 0)
+        hits += int(((dt * dp) > 0)[upper].sum())
+        total += int(upper.sum())
+    return (hits / total if total else float("nan")), total
 
 
 def calibration_table(q_model: Any, dataset: ValueDataset, bins: int = 5) -> list[dict[str, float]]:

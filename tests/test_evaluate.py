@@ -24,6 +24,7 @@ from sva_gym.evaluate import (
     kde_log_frequency,
     majority_vote,
     medoid,
+    pairwise_accuracy,
     pass_at_k_table,
 )
 from sva_gym.preference import PreferenceScorer, pairwise_loss, preference_pairs
@@ -254,6 +255,16 @@ def test_calibration_table_bins_by_std():
     assert [r["mae"] for r in rows] == [0.5, 2.5]
     with pytest.raises(ValueError, match="non-empty held-out dataset"):
         calibration_table(KnownQ(), sva_gym.ValueDataset(), bins=2)
+
+
+def test_pairwise_accuracy_counts_ordered_pairs():
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.zeros(1), action=np.array(a), target=t)
+        for a, t in ((0, 0.0), (1, 1.0), (2, 2.0))
+    )
+    assert pairwise_accuracy(TableScorer([0.0, 1.0, 2.0]), ds) == (1.0, 3)
+    acc, pairs = pairwise_accuracy(TableScorer([0.0, 2.0, 1.0]), ds)
+    assert (round(acc, 4), pairs) == (0.6667, 3)
 
 
 def test_split_seeds():
