@@ -291,17 +291,29 @@ def run_job(job: JobSpec) -> JobOutput:
 # ---------------------------------------------------------------- backends
 
 
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a killed driver not yet reaped is a zombie: not alive)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] not in ("Z", "X")
+
+
 def _watch_driver(pid: int) -> None:
     """Exit this worker when the driver is gone (SIGKILLed): no orphan keeps computing."""
     def watch() -> None:
-        while True:
-            time.sleep(0.5)
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                os._exit(1)
-            except PermissionError:
-                pass
+        while _alive(pid):
+            time.sleep(0.25)
+        os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="sva-driver-watch").start()
 
