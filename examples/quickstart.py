@@ -36,7 +36,7 @@ searcher = sva_gym.SearchWrapper(
 searcher.collect(search_seeds, success="survive")
 
 # 2. Value: distil the search into a Q-value ensemble.
-q_model = sva_gym.QModel().fit(dataset)
+q_model = sva_gym.QModel(min_visits=2).fit(dataset)  # edges seen once are too noisy
 
 # 3. Act: best-of-N by uncertainty-regularised Q, no simulator needed.
 sva = sva_gym.BestOfNPolicy(policy, q_model, n=16, lambda_u=0.1, lambda_p=0.1)

@@ -264,3 +264,22 @@ def test_collect_runs_episodes_and_writes_a_shard_per_episode(tmp_path):
         "part-00000.parquet", "part-00001.parquet", "part-00002.parquet"]
     loaded = sva_gym.ValueDataset.load(tmp_path / "data")
     assert len(loaded) == len(ds) == sum(e.extra["samples"] for e in episodes)
+
+
+def test_continuous_actions_and_chunks_on_pendulum():
+    ds = sva_gym.ValueDataset()
+    policy = sva_gym.GaussianPolicy(lambda obs: np.zeros(1), sigma=1.0, chunk=3, noise="chunk", low=-2, high=2,
+                                    seed=0)
+    env = sva_gym.SearchWrapper(gym.make("Pendulum-v1"), policy, num_candidates=6, num_simulations=10,
+                                rollout_depth=2, dataset=ds)
+    obs, _ = env.reset(seed=0)
+    state = env.unwrapped.state.copy()
+    result = env.search()
+    np.testing.assert_array_equal(env.unwrapped.state, state)
+    assert result.candidates.shape == (6, 3, 1) and result.action.shape == (3, 1)
+    assert ds.info.action_shape == (3, 1) and ds.info.discrete_n is None
+    # log_prob priors of the chunk policy, normalised over the six candidates
+    lp = policy.log_prob(obs, result.candidates)
+    np.testing.assert_allclose(result.priors, np.exp(lp - lp.max()) / np.exp(lp - lp.max()).sum())
+    _, reward, *_ , info = env.step(result.action)
+    assert info["chunk_steps"] == 3 and reward < 0
