@@ -114,6 +114,7 @@ class TransformerQConfig:
     grad_clip: float = 1.0
     dtype: str = "float32"  # "float32" or "bfloat16" (backbone weights and activations)
     kv_cache: bool = True  # decoders: run the shared prefix once per state
+    device: str = "cpu"  # torch device of the backbone, adapters and heads ("cuda", ...)
     bootstrap: bool = True
     head_loss_weight: float = 1.0
     val_fraction: float = 0.1  # share of episodes held out to pick the best epoch
@@ -317,10 +318,10 @@ class TransformerQModel:
 
             def forward(self, ids, mask, value_pos, obs_z=None):  # -> [b, B]
                 out = self.backbone(inputs_embeds=self.embed(ids, obs_z), attention_mask=mask)
-                h = out.last_hidden_state[torch.arange(len(ids)), value_pos]
+                h = out.last_hidden_state[torch.arange(len(ids), device=ids.device), value_pos]
                 return self.ensemble(h.float())
 
-        self.net = Net()
+        self.net = Net().to(cfg.device)
         self.net.eval()
 
     def num_trainable_parameters(self) -> dict[str, int]:
@@ -345,7 +346,8 @@ class TransformerQModel:
         return out
 
     def _trainable_state(self) -> dict[str, Any]:
-        return {n: p.detach().clone() for n, p in self.net.named_parameters() if p.requires_grad}
+        return {n: p.detach().cpu().clone() for n, p in self.net.named_parameters()
+                if p.requires_grad}  # fmt: skip
 
     # -- prompts --------------------------------------------------------------------------
     def _text_ids(self, text: str) -> list[int]:
@@ -410,7 +412,8 @@ class TransformerQModel:
             ids[i, : len(s)] = torch.tensor(s)
             mask[i, : len(s)] = 1
         value_pos = torch.tensor([len(s) - 1 for s in seqs])
-        return ids, mask, value_pos, torch.from_numpy(obs_z)
+        dev = self.config.device
+        return ids.to(dev), mask.to(dev), value_pos.to(dev), torch.from_numpy(obs_z).to(dev)
 
     # -- training -----------------------------------------------------------------------
     def fit(self, dataset: ValueDataset, val_dataset: ValueDataset | None = None) -> TransformerQModel:
@@ -462,7 +465,7 @@ class TransformerQModel:
             z = self._obs_z(ds.obs_array())
             seqs = [self._sample_ids(s, z[i]) for i, s in enumerate(ds)]
             y = ((ds.targets() - t_mean) / t_std).astype(np.float32)
-            return seqs, z, torch.from_numpy(y)
+            return seqs, z, torch.from_numpy(y).to(cfg.device)
 
         seqs, z, y = encode(train)
         val_data = encode(val) if val is not None and len(val) else None
@@ -471,7 +474,7 @@ class TransformerQModel:
         weights = torch.from_numpy(
             np.random.default_rng(cfg.seed).poisson(1.0, size=(n, cfg.num_heads)).astype(np.float32)
             if cfg.bootstrap else np.ones((n, cfg.num_heads), np.float32)
-        )
+        ).to(cfg.device)
         params = [p for p in self.net.parameters() if p.requires_grad]
         opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         loss_fn = torch.nn.SmoothL1Loss(reduction="none")
@@ -489,10 +492,10 @@ class TransformerQModel:
                 idx = perm[start : start + cfg.batch_size]
                 batch = self._collate([seqs[i] for i in idx], z[idx.numpy()])
                 heads = self.net(*batch)
-                target = y[idx]
+                target = y[idx.to(cfg.device)]
                 loss = loss_fn(heads.mean(-1), target).mean()
                 if cfg.head_loss_weight > 0:
-                    w = weights[idx]
+                    w = weights[idx.to(cfg.device)]
                     per_head = loss_fn(heads, target[:, None].expand_as(heads))
                     loss = loss + cfg.head_loss_weight * (per_head * w).sum() / w.sum().clamp_min(1.0)
                 opt.zero_grad(set_to_none=True)
@@ -574,21 +577,23 @@ class TransformerQModel:
         """Decoder scoring: the prefix once with a key/value cache, then all suffixes."""
         torch = _torch()
         net = self.net
-        ids = torch.tensor([prefix])
-        out = net.backbone(inputs_embeds=net.embed(ids, torch.from_numpy(z)), use_cache=True)
+        dev = self.config.device
+        ids = torch.tensor([prefix], device=dev)
+        out = net.backbone(inputs_embeds=net.embed(ids, torch.from_numpy(z).to(dev)), use_cache=True)
         cache = getattr(out, "cache", None) or out.past_key_values
         cache.batch_repeat_interleave(len(suffixes))
         s_ids, _, value_pos, _ = self._collate(suffixes, np.zeros((len(suffixes), 0), np.float32))
         p, s = len(prefix), s_ids.shape[1]
         out = net.backbone(
             inputs_embeds=net.embed(s_ids), use_cache=True, **{self._cache_kw: cache},
-            attention_mask=torch.ones((len(suffixes), p + s), dtype=torch.long),
-            position_ids=torch.arange(p, p + s)[None].expand(len(suffixes), s),
+            attention_mask=torch.ones((len(suffixes), p + s), dtype=torch.long, device=dev),
+            position_ids=torch.arange(p, p + s, device=dev)[None].expand(len(suffixes), s),
         )  # fmt: skip  (padding after <VALUE> is never seen by it: attention is causal)
-        return net.ensemble(out.last_hidden_state[torch.arange(len(suffixes)), value_pos].float())
+        rows = torch.arange(len(suffixes), device=dev)
+        return net.ensemble(out.last_hidden_state[rows, value_pos].float())
 
     def _denorm(self, h) -> np.ndarray:
-        h = h.double().numpy()
+        h = h.float().cpu().double().numpy()
         return (h * float(self.norm["target_std"]) + float(self.norm["target_mean"])).T
 
     def predict(self, obs: Any, candidates: Any, *, instruction: str | None = None,
