@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from sva_gym.dataset import ValueDataset
 from sva_gym.evaluate import (
@@ -64,6 +65,8 @@ class Settings:
     gamma: float = 0.99
     c_puct: float = 2.0
     max_decisions: int | None = None
+    search_every: int = 1  # search every k-th decision (the others: one policy sample)
+    min_visits: int = 1  # train on edges visited at least this often
     n: int = 8  # act
     lambda_u: float = 0.1
     lambda_p: float = 0.1
@@ -116,13 +119,16 @@ def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings,
     is_success = success_fn(s.success)
     for seed in seeds:
         _reseed(policy, 7_000_003 + int(seed))
-        w.reset(seed=int(seed))
+        obs, _ = w.reset(seed=int(seed))
         term = trunc = ok = False
         ret, length, k = 0.0, 0, 0
         while not (term or trunc) and (limit is None or k < limit):
             if s.stop_on_success and ok:
                 break
-            _, (_, r, term, trunc, info) = w.search_step()
+            if k % s.search_every == 0:
+                _, (obs, r, term, trunc, info) = w.search_step()
+            else:
+                obs, r, term, trunc, info = w.step(np.asarray(policy.sample(obs, 1))[0])
             ok, ret, length, k = ok or info["chunk_success"], ret + r, length + info["chunk_steps"], k + 1
         wins += is_success(Episode(int(seed), False, ret, length, k, term, trunc,
                                    {"info_success": ok}))
@@ -187,6 +193,8 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     out["frequency_used"] = freq
 
     def targets(d: ValueDataset) -> ValueDataset:
+        if s.min_visits > 1:
+            d = d.filter(lambda smp: smp.visits >= s.min_visits)
         return advantage_targets(d) if s.q_targets == "advantage" else d
 
     q_hp = {"progress": False, **s.qmodel}
@@ -288,17 +296,20 @@ SUITES: dict[str, tuple[TaskSpec, ...]] = {
 }
 
 PROFILES: dict[str, Settings] = {
+    # about 15 min on 2 shared cores: 6 search / 4 held-out seeds per task
     "quick": Settings(
-        seeds=tuple(range(10)), val_seeds=tuple(range(500, 503)), passk_seeds=3,
-        passk_rollouts=8, num_candidates=6, num_simulations=6, rollout_depth=3, n=8,
-        oracle_depth=1, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1, calib_decisions=8,
-        lambda_u_grid=(0.0, 0.5), lambda_p_grid=(0.1, 1.0, 3.0), qmodel={"epochs": 30},
+        seeds=tuple(range(10)), val_seeds=tuple(range(500, 504)), passk_seeds=3,
+        passk_rollouts=8, num_candidates=4, num_simulations=8, rollout_depth=3, search_every=2,
+        n=8, oracle_depth=1, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1, calib_decisions=8,
+        lambda_u_grid=(0.0, 0.5), lambda_p_grid=(0.3, 3.0, 30.0), qmodel={"epochs": 30},
     ),
+    # hours on 2 cores: 30 search / 20 held-out seeds per task, paper-like search settings
     "full": Settings(
         seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,
-        passk_rollouts=16, num_candidates=16, num_simulations=32, rollout_depth=5, n=16,
+        passk_rollouts=16, num_candidates=8, num_simulations=32, rollout_depth=5, n=16,
         oracle_depth=3, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4, calib_decisions=20,
-        lambda_p_grid=(0.1, 1.0, 3.0), qmodel={"epochs": 40},
+        lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.3, 3.0, 30.0), min_visits=2,
+        qmodel={"epochs": 40},
     ),
 }
 
