@@ -5,8 +5,9 @@ with one reset seed. A job is plain, picklable data (env and policy are named
 by spec strings, built inside the worker with :func:`sva_gym.cli.make_env` and
 :func:`sva_gym.cli.make_policy`), so the same jobs run in this process, in a
 local process pool, or on a Ray cluster, and give the same samples: the
-policy's seed is derived from the job (base policy seed, reset seed, task),
-never from the worker that runs it.
+policy's seed, and the seed of the process-global generators (``random``,
+``np.random``, torch) set before the env and policy are built, are derived from
+the job (base policy seed, reset seed, task), never from the worker that runs it.
 
 Only the driver writes. Each finished job becomes one dataset shard named
 after the job (``part-<index>.parquet``, written atomically), then a record
@@ -215,6 +216,23 @@ def _seed_policy(policy: Any, seed: int) -> None:
         policy.space.seed(seed)  # the CLI's "random" policy samples its action space
 
 
+def _seed_globals(seed: int) -> None:
+    """Seed the process-global generators that env and policy factories may draw from.
+
+    Found necessary: ``make_metaworld(seed=None)`` draws Meta-World's task list from
+    the global ``np.random`` state, so without this a job gave other samples in a
+    fresh worker than after another job in the same worker.
+    """
+    import random
+    import sys
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.manual_seed(seed)
+
+
 def run_job(job: JobSpec) -> JobOutput:
     """Build the job's env and policy, run its searched episode, return the samples.
 
@@ -236,6 +254,7 @@ def run_job(job: JobSpec) -> JobOutput:
     out = JobOutput(job.index, "ok", log=log, pid=os.getpid())
     wrapper = None
     try:
+        _seed_globals(job.job_policy_seed())
         env = make_env(job.env, job.env_kwargs)
         policy = make_policy(job.policy, env)
         _seed_policy(policy, job.job_policy_seed())

@@ -54,6 +54,14 @@ def as_candidates(raw: Any, n: int, action_shape: tuple[int, ...], *, who: str =
     Raises:
         PolicyError: wrong number of candidates, wrong shape, or non-finite values.
     """
+    if (
+        type(raw) is np.ndarray
+        and raw.ndim == len(action_shape) + 1
+        and raw.shape[0] == n
+        and raw.shape[1:] == action_shape
+        and (raw.dtype.kind in "iub" or (raw.dtype.kind == "f" and math.isfinite(np.add.reduce(raw, None))))
+    ):
+        return raw  # the common case, checked cheaply; anything else takes the full checks
     try:
         arr = np.stack([np.asarray(c) for c in raw]) if isinstance(raw, list | tuple) else np.asarray(raw)
     except ValueError as exc:
@@ -171,7 +179,37 @@ def execute(
         EnvError: the env returned a NaN or infinite reward (or, guarded, raised or went
             unstable). ``exc.steps`` is the number of steps that completed before.
     """
-    chunk = candidate if np.ndim(candidate) == action_ndim + 1 else candidate[None]
+    ndim = candidate.ndim if type(candidate) is np.ndarray else np.ndim(candidate)
+    if ndim != action_ndim + 1:  # one action: the hot path of rollouts
+        before = probe() if guard and probe is not None else 0
+        t0 = time.perf_counter()
+        try:
+            obs, r, terminated, truncated, info = env.step(candidate)
+        except Exception as exc:
+            if step_time is not None:
+                step_time[0] += time.perf_counter() - t0
+            if not guard:
+                raise
+            err = EnvError(f"env.step raised {type(exc).__name__}: {exc} after 0 steps of a candidate")
+            err.steps = 0
+            raise err from exc
+        if step_time is not None:
+            step_time[0] += time.perf_counter() - t0
+        r = float(r)
+        if not math.isfinite(r):
+            err = EnvError(
+                f"env returned a non-finite reward {r!r} after 0 steps of a candidate; "
+                "the search cannot back up NaN/inf returns (check the env for instability)"
+            )
+            err.steps = 0
+            raise err
+        if guard and probe is not None and probe() > before:
+            err = EnvError("the simulator went unstable after 0 steps of a candidate")
+            err.steps = 0
+            raise err
+        return Execution(obs, 0.0 + r, 0.0 + r, 1, bool(terminated), bool(truncated), info,
+                         _success_in(info))
+    chunk = candidate if ndim == action_ndim + 1 else (candidate,)
     total, raw, disc = 0.0, 0.0, 1.0
     success = False
     obs: Any = None
@@ -213,7 +251,8 @@ def execute(
         raw += r
         disc *= gamma
         steps += 1
-        success = success or _success_in(info)
+        if not success:
+            success = _success_in(info)
         if terminated or truncated:
             break
     return Execution(obs, total, raw, steps, bool(terminated), bool(truncated), info, success)

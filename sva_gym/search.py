@@ -165,8 +165,7 @@ def select_child(tree: Tree, node: int, c_puct: float, normalize: bool = True) -
     lo, hi = tree.q_min, tree.q_max
     scale = normalize and hi > lo
     sq = math.sqrt(max(total, 1))
-    failed = tree.failed[node, :n]
-    dead = failed.tolist() if failed.any() else None
+    dead = tree.failed[node, :n].tolist() if tree.failures else None
     best, best_a = -math.inf, -1
     for a in range(n):
         if dead is not None and dead[a]:

@@ -197,6 +197,10 @@ _WRAPPER_SKIP = frozenset({"env", "_cached_spec", "spec", "metadata", "render_mo
 
 
 _NOT_PLAIN = object()
+# Exact types copied by reference without a call (immutable), and types found to be objects
+# (never plain, whatever their value): both only make _copy_plain faster, never different.
+_IMMUTABLE = frozenset({type(None), bool, int, float, complex, str, bytes})
+_OPAQUE: set[type] = set()
 
 
 @dataclass(frozen=True)
@@ -209,20 +213,32 @@ class _RngState:
 
 def _copy_plain(value: Any, depth: int = 0) -> Any:
     """A deep copy of ``value`` if it is plain data, else ``_NOT_PLAIN`` (one pass, no deepcopy)."""
+    kind = type(value)
+    if kind in _IMMUTABLE:
+        return value
+    if kind in _OPAQUE:
+        return _NOT_PLAIN
     if isinstance(value, _SCALARS):
         return value
     if isinstance(value, np.ndarray):
         return value.copy() if value.dtype != object else _NOT_PLAIN
     if depth > 4:
         return _NOT_PLAIN
-    kind = type(value)
     if kind in (tuple, list, set, frozenset):  # exact types: namedtuples and subclasses are objects
-        items = [_copy_plain(v, depth + 1) for v in value]
-        return _NOT_PLAIN if any(v is _NOT_PLAIN for v in items) else kind(items)
+        items = []
+        for v in value:  # stop at the first object: a list of 50 namedtuples costs one check
+            c = _copy_plain(v, depth + 1)
+            if c is _NOT_PLAIN:
+                return _NOT_PLAIN
+            items.append(c)
+        return kind(items)
     if kind is collections.deque:
-        items = [_copy_plain(v, depth + 1) for v in value]
-        if any(v is _NOT_PLAIN for v in items):
-            return _NOT_PLAIN
+        items = []
+        for v in value:
+            c = _copy_plain(v, depth + 1)
+            if c is _NOT_PLAIN:
+                return _NOT_PLAIN
+            items.append(c)
         return collections.deque(items, maxlen=value.maxlen)
     if isinstance(value, np.random.Generator):  # e.g. a wrapper's own generator
         return _RngState(type(value.bit_generator), value.bit_generator.state)
@@ -234,6 +250,7 @@ def _copy_plain(value: Any, depth: int = 0) -> Any:
                 return _NOT_PLAIN
             out[k] = c
         return out
+    _OPAQUE.add(kind)  # reached by type alone: every value of this type is an object
     return _NOT_PLAIN
 
 
@@ -248,9 +265,13 @@ def capture_attributes(obj: Any, exclude: Iterable[str] = ()) -> dict[str, Any]:
     for k, v in vars(obj).items():
         if k in exclude:
             continue
-        c = _copy_plain(v)
-        if c is not _NOT_PLAIN:
-            out[k] = c
+        kind = type(v)
+        if kind in _IMMUTABLE:
+            out[k] = v
+        elif kind not in _OPAQUE:
+            c = _copy_plain(v)
+            if c is not _NOT_PLAIN:
+                out[k] = c
     return out
 
 
@@ -262,7 +283,11 @@ def restore_attributes(obj: Any, saved: Mapping[str, Any]) -> None:
     """
     current = vars(obj)
     for k, v in saved.items():
-        cur = current.get(k)
+        cur = current.get(k, _NOT_PLAIN)
+        if type(v) in _IMMUTABLE:
+            if cur is not v:  # unchanged config values (most attributes) are not written again
+                setattr(obj, k, v)
+            continue
         if isinstance(v, _RngState):
             if not isinstance(cur, np.random.Generator):
                 cur = np.random.Generator(v.bit_generator())

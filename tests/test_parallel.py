@@ -26,19 +26,28 @@ TINY = SearchSettings(num_candidates=4, num_simulations=4, rollout_depth=3, max_
 
 
 class _Slow(gym.Wrapper):
-    """CartPole that takes ``delay`` seconds per step, so that a kill lands mid-run."""
+    """CartPole taking ``delay`` s per step; seeds >= 3 wait until the file ``gate`` exists.
 
-    def __init__(self, env, delay):
+    The gate makes a kill land mid-run however loaded the machine is.
+    """
+
+    def __init__(self, env, delay, gate):
         super().__init__(env)
-        self.delay = delay
+        self.delay, self.gate, self.blocked = delay, gate, False
+
+    def reset(self, *, seed=None, options=None):
+        self.blocked = self.gate is not None and seed is not None and seed >= 3
+        return self.env.reset(seed=seed, options=options)
 
     def step(self, action):
+        while self.blocked and not os.path.exists(self.gate):
+            time.sleep(0.01)
         time.sleep(self.delay)
         return self.env.step(action)
 
 
-def slow_cartpole(delay=0.0, max_episode_steps=30):
-    return _Slow(gym.make("CartPole-v1", max_episode_steps=max_episode_steps), delay)
+def slow_cartpole(delay=0.0, gate=None, max_episode_steps=30):
+    return _Slow(gym.make("CartPole-v1", max_episode_steps=max_episode_steps), delay, gate)
 
 
 def raising_policy(env):
@@ -64,9 +73,10 @@ def same_dataset(a, b):
     assert (Path(a) / "_sva_dataset.json").read_text() == (Path(b) / "_sva_dataset.json").read_text()
 
 
-def cli(out, *extra, workers=2, delay=0.0, seeds="0:6"):
+def cli(out, *extra, workers=2, delay=0.0, seeds="0:6", gate=None):
+    kwargs = {"delay": delay} if gate is None else {"delay": delay, "gate": str(gate)}
     return [sys.executable, "-m", "sva_gym.cli", "search", "--env", SLOW_ENV,
-            "--env-kwargs", json.dumps({"delay": delay}), "--policy", POLICY, "--seeds", seeds,
+            "--env-kwargs", json.dumps(kwargs), "--policy", POLICY, "--seeds", seeds,
             "--success", "survive", "--num-candidates", "4", "--num-simulations", "4",
             "--rollout-depth", "3", "--max-decisions", "8", "--workers", str(workers),
             "--out", str(out), "--quiet", *extra]
@@ -136,10 +146,11 @@ def reference(tmp_path_factory):
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_driver_killed_then_resumed_loses_and_duplicates_nothing(tmp_path, reference, sig):
-    out = tmp_path / "data"
+    out, gate = tmp_path / "data", tmp_path / "gate"
     log = tmp_path / "log.txt"
     with open(log, "w") as f:  # not a pipe: orphans holding it open could not block the test
-        proc = subprocess.Popen(cli(out, delay=0.004), cwd=ROOT, stdout=f, stderr=f)
+        proc = subprocess.Popen(cli(out, delay=0.004, gate=gate), cwd=ROOT, stdout=f, stderr=f,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         wait_for(lambda: len(records(out)) >= 1 or proc.poll() is not None, what="a first job")
         os.kill(proc.pid, sig)
@@ -150,9 +161,10 @@ def test_driver_killed_then_resumed_loses_and_duplicates_nothing(tmp_path, refer
     if sig == signal.SIGINT:
         assert "run the same command again to resume" in log.read_text()
     partial = len(records(out))
-    assert 1 <= partial < 6
-    done = subprocess.run(cli(out, delay=0.004), cwd=ROOT, capture_output=True, text=True,
-                          timeout=120)
+    assert 1 <= partial <= 3  # seeds 3.. wait at the gate
+    gate.touch()
+    done = subprocess.run(cli(out, delay=0.004, gate=gate), cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "jobs were already done" in done.stdout
     same_dataset(reference, out)
@@ -160,15 +172,16 @@ def test_driver_killed_then_resumed_loses_and_duplicates_nothing(tmp_path, refer
 
 
 def test_killed_worker_is_retried_and_the_run_completes(tmp_path, reference):
-    out = tmp_path / "data"
+    out, gate = tmp_path / "data", tmp_path / "gate"
     log = tmp_path / "log.txt"
     with open(log, "w") as f:
-        proc = subprocess.Popen(cli(out, delay=0.004), cwd=ROOT, stdout=f, stderr=f)
+        proc = subprocess.Popen(cli(out, delay=0.004, gate=gate), cwd=ROOT, stdout=f, stderr=f)
     try:
         pids = out / "_sva_run" / "workers"
         wait_for(lambda: pids.is_dir() and len(list(pids.iterdir())) >= 2, what="the workers")
         wait_for(lambda: len(records(out)) >= 1, what="a first job")
         os.kill(int(sorted(pids.iterdir())[0].name), signal.SIGKILL)
+        gate.touch()
         proc.wait(timeout=120)
     finally:
         proc.kill()
