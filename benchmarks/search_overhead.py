@@ -1,0 +1,256 @@
+"""Where the search's time goes, what a snapshot costs, and how collection scales with workers.
+
+    python benchmarks/search_overhead.py [--reps 3] [--quick] [--out table.md]
+
+Three tables (markdown), each with the load average it was measured under:
+
+1. Search throughput: simulated env steps per second inside ``SearchWrapper.search``
+   against raw stepping of the same env with the same policy in a plain loop
+   (``env.step(policy.sample(obs, 1)[0])``), for CartPole and Meta-World push-v3 at
+   8/32/128 simulations, and the share of search time spent in env steps and
+   policy calls (``SearchStats``: step, policy, snapshot, restore, the rest).
+2. Snapshot + restore of the whole wrapper stack (``sva_gym.snapshot/restore``)
+   against raw ``mj_getState``/``mj_setState`` (Meta-World) or a copy of
+   ``env.unwrapped.state`` (CartPole).
+3. Scaling of ``sva_gym.parallel.run_jobs`` from 1 to 2 workers: wall-clock env
+   steps/s, and env steps per CPU-second of each worker (``time.process_time`` in
+   the job), which other processes on the machine do not change.
+
+Every number is the median of ``--reps`` runs; the machine is shared, so wall-clock
+figures move with the load printed next to them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from functools import partial
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import sva_gym
+from sva_gym.parallel import SearchSettings, make_jobs, run_jobs
+
+ROOT = Path(__file__).resolve().parents[1]
+CARTPOLE_POLICY = f"{ROOT}/examples/cartpole_policy.py:make_policy"
+MW_POLICY = f"{Path(__file__).resolve()}:metaworld_policy"
+MW_ENV = "sva_gym.adapters.metaworld:make_metaworld"
+
+
+def load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load {one:.2f} (1 min) / {five:.2f} (5 min) on {os.cpu_count()} cores"
+
+
+def metaworld_policy(env, sigma: float = 1.0):
+    from sva_gym.adapters.experts import metaworld_expert
+
+    return metaworld_expert(env.spec.kwargs["env_name"], sigma=sigma, seed=0)
+
+
+def make(family: str):
+    if family == "cartpole":
+        from sva_gym.cli import make_policy
+
+        env = gym.make("CartPole-v1")
+        return env, make_policy(CARTPOLE_POLICY, env)
+    from sva_gym.adapters.metaworld import make_metaworld
+
+    env = make_metaworld("push-v3", seed=0)
+    return env, metaworld_policy(env)
+
+
+def raw_rate(family: str, steps: int) -> float:
+    """Env steps/s of a plain ``step(policy.sample(obs, 1)[0])`` loop (policy included)."""
+    env, policy = make(family)
+    obs, _ = env.reset(seed=0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        obs, _, term, trunc, _ = env.step(policy.sample(obs, 1)[0])
+        if term or trunc:
+            obs, _ = env.reset(seed=0)
+    return steps / (time.perf_counter() - t0)
+
+
+def search_run(family: str, sims: int, decisions: int) -> dict[str, float]:
+    env, policy = make(family)
+    w = sva_gym.SearchWrapper(env, policy, num_candidates=8, num_simulations=sims,
+                              rollout_depth=10, dataset=sva_gym.ValueDataset())
+    w.reset(seed=0)
+    w.search_step()  # warm-up (first snapshot walks, imports)
+    w.stats = sva_gym.SearchStats()
+    for _ in range(decisions):
+        _, (_, _, term, trunc, _) = w.search_step()
+        if term or trunc:
+            w.reset(seed=1)
+    s = w.stats
+    t = s.search_seconds
+    return {
+        "rate": s.env_steps / t,
+        "env": s.step_seconds / t,
+        "policy": s.policy_seconds / t,
+        "snapshot": (s.snapshot_seconds + s.restore_seconds) / t,
+        "other": (s.bookkeeping_seconds - s.snapshot_seconds - s.restore_seconds) / t,
+        "in_env_policy": (s.step_seconds + s.policy_seconds) / t,
+        "steps_per_sim": s.env_steps / max(1, s.searches * sims),
+    }
+
+
+def med(xs: list[float]) -> float:
+    return float(statistics.median(xs))
+
+
+def table_search(reps: int, quick: bool) -> str:
+    rows = [f"_{load()} at start_", "",
+            "| env | sims | raw steps/s | search steps/s | search / raw | in env + policy | "
+            "env | policy | snapshot+restore | other bookkeeping |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    budgets = {"cartpole": {8: 60, 32: 20, 128: 6}, "metaworld": {8: 8, 32: 3, 128: 1}}
+    raw_steps = {"cartpole": 20000, "metaworld": 1500}
+    for family in ("cartpole", "metaworld"):
+        raw = med([raw_rate(family, raw_steps[family] // (3 if quick else 1)) for _ in range(reps)])
+        for sims, decisions in budgets[family].items():
+            runs = [search_run(family, sims, max(1, decisions // (3 if quick else 1)))
+                    for _ in range(reps)]
+            m = {k: med([r[k] for r in runs]) for k in runs[0]}
+            rows.append(
+                f"| {family} | {sims} | {raw:,.0f} | {m['rate']:,.0f} | {m['rate'] / raw:.2f} | "
+                f"**{100 * m['in_env_policy']:.0f}%** | {100 * m['env']:.0f}% | "
+                f"{100 * m['policy']:.0f}% | {100 * m['snapshot']:.0f}% | {100 * m['other']:.0f}% |")
+            print(rows[-1], file=sys.stderr)
+    rows += ["", f"_{load()} at end_"]
+    return "\n".join(rows)
+
+
+def _us(fn, reps: int) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return 1e6 * (time.perf_counter() - t0) / reps
+
+
+def _restore_step(env, snap, action) -> None:
+    sva_gym.restore(env, snap)
+    env.step(action)
+
+
+def _raw_state(family: str, base):
+    """``(get, set)`` of the raw simulator state: mj_getState/mj_setState, or CartPole's array."""
+    if family == "metaworld":
+        import mujoco
+
+        spec = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+        buf = np.empty(mujoco.mj_stateSize(base.model, spec))
+        return (partial(mujoco.mj_getState, base.model, base.data, buf, spec),
+                partial(mujoco.mj_setState, base.model, base.data, buf, spec))
+    saved = np.array(base.state)
+
+    def put() -> None:
+        base.state = saved.copy()
+
+    return partial(np.array, base.state), put
+
+
+def table_snapshot(reps: int) -> str:
+    rows = [f"_{load()}_", "",
+            "| env | step us | snapshot us | restore us | (snap+restore) / step | raw state get us | "
+            "raw state set us |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
+    for family in ("cartpole", "metaworld"):
+        env, policy = make(family)
+        obs, _ = env.reset(seed=0)
+        action = policy.sample(obs, 1)[0]
+        snap = sva_gym.snapshot(env)
+        n = 2000
+        res = {"step": [], "snap": [], "restore": [], "get": [], "set": []}
+        get, put = _raw_state(family, env.unwrapped)
+        for _ in range(reps):
+            res["restore"].append(_us(partial(sva_gym.restore, env, snap), n))
+            res["step"].append(_us(partial(_restore_step, env, snap, action), n // 4)
+                               - res["restore"][-1])
+            res["snap"].append(_us(partial(sva_gym.snapshot, env), n))
+            res["get"].append(_us(get, n))
+            res["set"].append(_us(put, n))
+        m = {k: med(v) for k, v in res.items()}
+        rows.append(f"| {family} | {m['step']:.1f} | {m['snap']:.1f} | {m['restore']:.1f} | "
+                    f"{100 * (m['snap'] + m['restore']) / m['step']:.0f}% | {m['get']:.2f} | "
+                    f"{m['set']:.2f} |")
+        print(rows[-1], file=sys.stderr)
+    return "\n".join(rows)
+
+
+def table_scaling(reps: int, quick: bool) -> str:
+    rows = ["| env | jobs | workers | wall s | env steps/s (wall) | speed-up (wall) | "
+            "env steps per worker CPU-s | CPU-time speed-up | load (1 min) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    cases = {
+        "cartpole": make_jobs("CartPole-v1", CARTPOLE_POLICY, range(4),
+                              env_kwargs={"max_episode_steps": 200},
+                              settings=SearchSettings(num_candidates=8, num_simulations=16,
+                                                      rollout_depth=10, max_decisions=60 if not
+                                                      quick else 20, success="survive")),
+        "metaworld": make_jobs(MW_ENV, MW_POLICY, range(4), tasks=["push-v3"],
+                               env_kwargs={"seed": 0},
+                               settings=SearchSettings(num_candidates=8, num_simulations=8,
+                                                       rollout_depth=10,
+                                                       max_decisions=12 if not quick else 4)),
+    }
+    for family, jobs in cases.items():
+        base: dict[str, float] = {}
+        for workers in (1, 2):
+            walls, rates, cpu_rates, loads = [], [], [], []
+            for _ in range(reps):
+                with tempfile.TemporaryDirectory() as tmp:
+                    t0 = time.perf_counter()
+                    s = run_jobs(jobs, Path(tmp) / "d", workers=workers, progress=False,
+                                 echo=lambda m: None)
+                    wall = time.perf_counter() - t0
+                walls.append(wall)
+                rates.append(s.session_env_steps / wall)
+                cpu_rates.append(s.session_env_steps / s.session_cpu_seconds)
+                loads.append(os.getloadavg()[0])
+            wall, rate, cpu = med(walls), med(rates), med(cpu_rates)
+            if workers == 1:
+                base = {"rate": rate, "cpu": cpu}
+            speed = rate / base["rate"]
+            # 2 workers each run at `cpu` steps per CPU-second: on 2 free cores that is
+            # 2 * cpu against 1 * cpu for one worker
+            cpu_speed = workers * cpu / base["cpu"]
+            rows.append(f"| {family} | {len(jobs)} | {workers} | {wall:.1f} | {rate:,.0f} | "
+                        f"{speed:.2f}x | {cpu:,.0f} | {cpu_speed:.2f}x | {med(loads):.2f} |")
+            print(rows[-1], file=sys.stderr)
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="a third of the budgets")
+    p.add_argument("--out", help="also write the tables here")
+    p.add_argument("--only", choices=("search", "snapshot", "scaling"), action="append")
+    args = p.parse_args(argv)
+    only = set(args.only or ("search", "snapshot", "scaling"))
+    parts = [f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+             f"{os.cpu_count()} cores, Python {sys.version.split()[0]}, medians of {args.reps} runs."]
+    if "search" in only:
+        parts += ["### Search throughput and where its time goes", table_search(args.reps, args.quick)]
+    if "snapshot" in only:
+        parts += ["### Snapshot + restore", table_snapshot(args.reps)]
+    if "scaling" in only:
+        parts += ["### Scaling from 1 to 2 workers", table_scaling(args.reps, args.quick)]
+    text = "\n\n".join(parts) + "\n"
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
