@@ -11,12 +11,12 @@ Three tables (markdown), each with the load average it was measured under:
    policy calls (``SearchStats``: step, policy, snapshot, restore, the rest).
 2. Snapshot + restore of the whole wrapper stack (``sva_gym.snapshot/restore``)
    against raw ``mj_getState``/``mj_setState`` (Meta-World) or a copy of
-   ``env.unwrapped.state`` (CartPole).
+   ``env.unwrapped.state`` (CartPole); the best batch of 25 calls (load only adds time).
 3. Scaling of ``sva_gym.parallel.run_jobs`` from 1 to 2 workers: wall-clock env
    steps/s, and env steps per CPU-second of each worker (``time.process_time`` in
    the job), which other processes on the machine do not change.
 
-Every number is the median of ``--reps`` runs; the machine is shared, so wall-clock
+The other numbers are medians of ``--reps`` runs; the machine is shared, so wall-clock
 figures move with the load printed next to them.
 """
 
@@ -128,12 +128,16 @@ def table_search(reps: int, quick: bool) -> str:
     return "\n".join(rows)
 
 
-def _us(fn, reps: int) -> float:
+def _us(fn, reps: int, batch: int = 25) -> float:
+    """Microseconds per call: the best batch of ``batch`` calls (a busy machine only adds time)."""
     fn()
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return 1e6 * (time.perf_counter() - t0) / reps
+    best = float("inf")
+    for _ in range(max(1, reps // batch)):
+        t0 = time.perf_counter()
+        for _ in range(batch):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / batch)
+    return 1e6 * best
 
 
 def _restore_step(env, snap, action) -> None:
@@ -178,7 +182,7 @@ def table_snapshot(reps: int) -> str:
             res["snap"].append(_us(partial(sva_gym.snapshot, env), n))
             res["get"].append(_us(get, n))
             res["set"].append(_us(put, n))
-        m = {k: med(v) for k, v in res.items()}
+        m = {k: min(v) for k, v in res.items()}  # best of reps: the load only ever adds time
         rows.append(f"| {family} | {m['step']:.1f} | {m['snap']:.1f} | {m['restore']:.1f} | "
                     f"{100 * (m['snap'] + m['restore']) / m['step']:.0f}% | {m['get']:.2f} | "
                     f"{m['set']:.2f} |")
@@ -194,8 +198,8 @@ def table_scaling(reps: int, quick: bool) -> str:
         "cartpole": make_jobs("CartPole-v1", CARTPOLE_POLICY, range(4),
                               env_kwargs={"max_episode_steps": 200},
                               settings=SearchSettings(num_candidates=8, num_simulations=16,
-                                                      rollout_depth=10, max_decisions=60 if not
-                                                      quick else 20, success="survive")),
+                                                      rollout_depth=10, max_decisions=200 if not
+                                                      quick else 60, success="survive")),
         "metaworld": make_jobs(MW_ENV, MW_POLICY, range(4), tasks=["push-v3"],
                                env_kwargs={"seed": 0},
                                settings=SearchSettings(num_candidates=8, num_simulations=8,
