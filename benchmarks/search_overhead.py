@@ -35,7 +35,6 @@ import gymnasium as gym
 import numpy as np
 
 import sva_gym
-from sva_gym.parallel import SearchSettings, make_jobs, run_jobs
 
 ROOT = Path(__file__).resolve().parents[1]
 CARTPOLE_POLICY = f"{ROOT}/examples/cartpole_policy.py:make_policy"
@@ -191,6 +190,8 @@ def table_snapshot(reps: int) -> str:
 
 
 def table_scaling(reps: int, quick: bool) -> str:
+    from sva_gym.parallel import SearchSettings, make_jobs, run_jobs
+
     rows = ["| env | jobs | workers | wall s | env steps/s (wall) | speed-up (wall) | "
             "env steps per worker CPU-s | CPU-time speed-up | load (1 min) |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
