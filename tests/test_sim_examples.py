@@ -1,0 +1,41 @@
+"""Smoke runs of the simulator examples with the tiniest settings (a subprocess each)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.sim
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_SEARCH = ["--search-episodes", "1", "--eval-episodes", "2", "--num-candidates", "2",
+               "--num-simulations", "2", "--n", "2"]  # fmt: skip
+
+
+def run_example(name: str, *flags: str) -> str:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / name), *TINY_SEARCH, *flags],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, f"{name} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr[-4000:]}"
+    return proc.stdout
+
+
+def test_metaworld_example_runs():
+    pytest.importorskip("metaworld")
+    out = run_example("metaworld_sva.py", "--max-decisions", "3", "--rollout-depth", "2")
+    assert "search: " in out
+    assert "push-v3 held-out (2 episodes): expert pass@1 " in out
+
+
+@pytest.mark.slow  # ~35 s with the CPU shared (robosuite import, env build, ~300 steps)
+def test_robosuite_lift_example_runs():
+    pytest.importorskip("robosuite")
+    out = run_example("robosuite_lift_sva.py", "--horizon", "20", "--max-decisions", "2", "--rollout-depth", "1")
+    assert "search: " in out
+    assert "Lift held-out (2 episodes): expert pass@1 " in out
