@@ -73,6 +73,7 @@ class Settings:
     lambda_u_grid: tuple[float, ...] = (0.0, 0.1, 0.5, 2.0)
     lambda_p_grid: tuple[float, ...] = (0.1,)
     oracle_depth: int = 2
+    eval_repeats: int = 1  # episodes per held-out seed, each with its own policy stream
     arms: tuple[str, ...] = ARMS
     scale_ns: tuple[int, ...] = ()  # empty: no scaling sweep
     calib_seeds: int = 0  # held-out seeds searched for calibration (0: skip)
@@ -244,7 +245,8 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         t0 = time.perf_counter()
         res = evaluate_arms(env, policy, [builders[a]() for a in s.arms], held,
                             success=s.success, task=task, max_decisions=s.max_decisions,
-                            stop_on_success=s.stop_on_success, policy_seed=2)
+                            stop_on_success=s.stop_on_success, policy_seed=2,
+                            repeats=s.eval_repeats)
         out["episodes"] = json.loads(res.to_json())["episodes"]
         stage("arms", t0)
     if s.scale_ns:
@@ -300,14 +302,16 @@ PROFILES: dict[str, Settings] = {
     "quick": Settings(
         seeds=tuple(range(10)), val_seeds=tuple(range(500, 504)), passk_seeds=3,
         passk_rollouts=8, num_candidates=4, num_simulations=8, rollout_depth=3, search_every=2,
-        n=8, oracle_depth=1, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1, calib_decisions=8,
-        lambda_u_grid=(0.0, 0.5), lambda_p_grid=(0.3, 3.0, 30.0), qmodel={"epochs": 30},
+        n=8, oracle_depth=1, eval_repeats=3, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1,
+        calib_decisions=8, lambda_u_grid=(0.0, 0.5), lambda_p_grid=(3.0, 30.0),
+        qmodel={"epochs": 30},
     ),
     # hours on 2 cores: 30 search / 20 held-out seeds per task, paper-like search settings
     "full": Settings(
         seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,
         passk_rollouts=16, num_candidates=8, num_simulations=32, rollout_depth=5, n=16,
-        oracle_depth=3, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4, calib_decisions=20,
+        oracle_depth=3, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
+        calib_decisions=20,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.3, 3.0, 30.0), min_visits=2,
         qmodel={"epochs": 40},
     ),

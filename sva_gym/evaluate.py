@@ -293,6 +293,7 @@ class EpisodeRecord:
     score_seconds: float
     choose_seconds: float
     lookahead_steps: int = 0
+    repeat: int = 0  # which policy random stream (evaluate_arms(..., repeats=R))
 
 
 def _invalid(info: dict[str, Any]) -> bool:
@@ -306,7 +307,7 @@ def _invalid(info: dict[str, Any]) -> bool:
 
 
 def _run(env: gym.Env, arm: Any, seed: int, task: str, is_success: SuccessFn,
-         max_decisions: int | None, stop_on_success: bool) -> EpisodeRecord:
+         max_decisions: int | None, stop_on_success: bool, repeat: int = 0) -> EpisodeRecord:
     from sva_gym.rollout import Episode
 
     action_shape, _ = candidate_layout(env.action_space)
@@ -340,7 +341,7 @@ def _run(env: gym.Env, arm: Any, seed: int, task: str, is_success: SuccessFn,
         else (0.0, 0.0, 0)
     return EpisodeRecord(arm.name, task, int(seed), bool(is_success(ep)), float(ret), length,
                          decisions, int(invalid), bool(terminated), bool(truncated), prop, score,
-                         choose_s, int(look))
+                         choose_s, int(look), int(repeat))
 
 
 def evaluate_arms(
@@ -354,13 +355,15 @@ def evaluate_arms(
     max_decisions: int | None = None,
     stop_on_success: bool = False,
     policy_seed: int = 0,
+    repeats: int = 1,
     progress: bool = False,
 ) -> EvalResults:
     """Run every arm for one episode per seed on the same env; every raw outcome kept.
 
     Before each episode the policy is reseeded with ``policy_seed * 1_000_003 + seed``
-    (when it has ``seed()``), so every arm draws from the same random stream: the
-    ``n=1`` arm and the base arm then play identical episodes.
+    (plus ``7_919 * r`` for repeat ``r``, when it has ``seed()``), so every arm draws
+    from the same random streams: the ``n=1`` arm and the base arm then play
+    identical episodes.
 
     Args:
         make_env: ``() -> env`` or an env.
@@ -372,9 +375,13 @@ def evaluate_arms(
         max_decisions: cut episodes after this many decisions.
         stop_on_success: end an episode at the first ``info["success"]`` (saves
             time; does not change success under ``success="info"``).
+        repeats: episodes per seed, each with its own policy random stream.
         progress: show a progress bar per arm.
     """
     from tqdm.auto import tqdm
+
+    if not isinstance(repeats, int | np.integer) or repeats < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
 
     names = [getattr(a, "name", None) for a in arms]
     for a, name in zip(arms, names, strict=True):
@@ -390,10 +397,12 @@ def evaluate_arms(
         raise ValueError("no seeds to evaluate on")
     records = []
     for arm in arms:
-        for s in tqdm(seeds, desc=f"{task} {arm.name}".strip(), disable=not progress):
+        runs = [(s, r) for r in range(repeats) for s in seeds]
+        for s, r in tqdm(runs, desc=f"{task} {arm.name}".strip(), disable=not progress):
             if callable(getattr(policy, "seed", None)):
-                policy.seed(policy_seed * 1_000_003 + s)
-            records.append(_run(env, arm, s, task, is_success, max_decisions, stop_on_success))
+                policy.seed(policy_seed * 1_000_003 + s + 7_919 * r)
+            records.append(_run(env, arm, s, task, is_success, max_decisions, stop_on_success,
+                                r))
     return EvalResults(records)
 
 
