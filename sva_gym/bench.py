@@ -330,7 +330,14 @@ def _suite_task(spec: TaskSpec, s: Settings, log_path: str | None) -> dict[str, 
 
     policy = metaworld_expert(spec.name, sigma=spec.sigma, chunk=spec.chunk, noise=spec.noise,
                               seed=0)
-    out = run_task(lambda: make_metaworld(spec.name), policy, s, task=spec.name, log=log)
+
+    def make_env() -> gym.Env:
+        # MT1 draws its task list (goal positions) from the global NumPy RNG when it is
+        # made; seed it so that "seed s" means the same start state in every run and worker.
+        np.random.seed(0)
+        return make_metaworld(spec.name)
+
+    out = run_task(make_env, policy, s, task=spec.name, log=log)
     out["spec"] = asdict(spec)
     return out
 
