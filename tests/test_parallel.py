@@ -280,3 +280,17 @@ def test_metaworld_collection_killed_and_resumed(tmp_path, backend):
     same_dataset(ref, out)  # 1 worker == 2 workers (or Ray), bit for bit, after a kill
     ds = sva_gym.ValueDataset.load(out)
     assert {s.task for s in ds} == {"reach-v3", "push-v3"} and ds.info.action_shape == (4,)
+
+
+def test_a_second_driver_on_the_same_directory_is_refused(tmp_path):
+    from sva_gym.errors import SvaError
+    from sva_gym.parallel import _RunDir
+
+    held = _RunDir(tmp_path / "d")
+    held.lock()
+    try:
+        with pytest.raises(SvaError, match="another `sva search` is running on"):
+            run_jobs(cli_jobs(), tmp_path / "d", workers=0, progress=False)
+    finally:
+        held.unlock()
+    assert run_jobs(cli_jobs(seeds=[0]), tmp_path / "d", workers=0, progress=False).complete
