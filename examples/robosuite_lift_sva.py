@@ -1,14 +1,16 @@
 """Search -> Value -> Act on robosuite Lift (Panda) with the scripted expert plus noise.
 
     python examples/robosuite_lift_sva.py                  # tiny defaults, a few minutes
-    python examples/robosuite_lift_sva.py --search-episodes 20 --num-simulations 16 \
-        --rollout-depth 6 --max-decisions 0 --eval-episodes 50
+    python examples/robosuite_lift_sva.py --search-episodes 20 --num-simulations 32 \
+        --rollout-depth 6 --eval-episodes 50
 
 Decisions are action chunks (``--chunk`` control steps each, 20 Hz): fewer
 decisions, each searched over ``--num-candidates`` noisy expert chunks with
 ``--num-simulations`` MCTS simulations. robosuite steps at ~100-200/s on a CPU,
 so every simulation costs ``chunk * (1 + rollout_depth)`` env steps.
-``--task Stack`` runs the same loop with the Stack expert.
+``--task Stack`` runs the same loop with the Stack expert (use ``--horizon 200``).
+With the defaults the Q-model learns the state value but barely ranks the
+candidates of one state (see ADAPTERS_NOTES.md): scale the simulations first.
 """
 
 from __future__ import annotations
