@@ -24,6 +24,7 @@ without losing or duplicating a sample::
         lock                       held (flock) by the running driver
         jobs/job-00000.json        status, samples, episode, timings, failures
         logs/job-00000.log         the job's log
+        progress/job-00004         env steps so far of a running job (for the progress bar)
         failures/job-00003-obs.npz the observation a policy raised on
         summary.json               totals of the run so far
 
@@ -233,8 +234,30 @@ def _seed_globals(seed: int) -> None:
         torch.manual_seed(seed)
 
 
-def run_job(job: JobSpec) -> JobOutput:
+def _progress_writer(path: str | None, wrapper: Any) -> Callable[[int], None]:
+    """Write ``"<env steps> <decisions>"`` to ``path`` at most once a second (best effort)."""
+    if path is None:
+        return lambda decisions: None
+    last = [0.0]
+
+    def write(decisions: int) -> None:
+        now = time.monotonic()
+        if now - last[0] < 1.0:
+            return
+        last[0] = now
+        tmp = f"{path}.tmp"
+        with contextlib.suppress(OSError):
+            Path(tmp).write_text(f"{wrapper.stats.env_steps} {decisions}\n")
+            os.replace(tmp, path)
+
+    return write
+
+
+def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
     """Build the job's env and policy, run its searched episode, return the samples.
+
+    With ``progress_dir``, the job's simulated env steps so far are written to
+    ``<progress_dir>/<job name>`` about once a second (for the driver's progress bar).
 
     Never raises for a failure of the env or the policy: those come back as
     ``status="error"`` (with the traceback, and the observation a policy raised
@@ -265,6 +288,8 @@ def run_job(job: JobSpec) -> JobOutput:
         )
         wrapper.episode = job.index - 1  # reset() makes it job.index
         wrapper.reset(seed=job.seed)
+        report = _progress_writer(
+            None if progress_dir is None else str(Path(progress_dir, job.name)), wrapper)
         ret, length, decisions, info_success = 0.0, 0, 0, False
         terminated = truncated = False
         try:
@@ -276,6 +301,7 @@ def run_job(job: JobSpec) -> JobOutput:
                 length += info["chunk_steps"]
                 decisions += 1
                 info_success = info_success or info["chunk_success"]
+                report(decisions)
         except EnvError as exc:
             out.status = "env_failed"
             out.error = str(exc)
@@ -349,15 +375,17 @@ class _WorkerDied(Exception):
     pass
 
 
-def _run_inline(jobs: list[JobSpec], **_: Any) -> Iterator[JobOutput | tuple[JobSpec, str]]:
+def _run_inline(
+    jobs: list[JobSpec], *, progress_dir: str | None = None, **_: Any
+) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     for job in jobs:
-        yield run_job(job)
+        yield run_job(job, progress_dir)
 
 
 def _run_process_pool(
     jobs: list[JobSpec], *, workers: int, max_retries: int, pid_dir: str | None,
-    mp_context: str, log: Callable[[str], None], **_: Any,
-) -> Iterator[JobOutput | tuple[JobSpec, str]]:
+    mp_context: str, log: Callable[[str], None], progress_dir: str | None = None, **_: Any,
+) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -370,12 +398,14 @@ def _run_process_pool(
     while pending:
         pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
                                    initializer=_worker_init, initargs=(os.getpid(), pid_dir))
-        futures = {pool.submit(run_job, job): job for job in pending}
+        futures = {pool.submit(run_job, job, progress_dir): job for job in pending}
         pending = []
         broken = False
         try:
             while futures:
-                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                done, _ = wait(futures, timeout=1.0, return_when=FIRST_COMPLETED)
+                if not done:
+                    yield None  # a tick: the driver refreshes its progress bar
                 for fut in done:
                     job = futures.pop(fut)
                     try:
@@ -410,8 +440,9 @@ def _kill_pool(pool: Any) -> None:
 
 
 def _run_ray(
-    jobs: list[JobSpec], *, workers: int, max_retries: int, address: str | None, **_: Any,
-) -> Iterator[JobOutput | tuple[JobSpec, str]]:
+    jobs: list[JobSpec], *, workers: int, max_retries: int, address: str | None,
+    progress_dir: str | None = None, **_: Any,
+) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     from sva_gym.errors import require_package
 
     ray = require_package("ray", extra="ray")
@@ -423,10 +454,13 @@ def _run_ray(
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         started = True
     remote = ray.remote(num_cpus=1, max_retries=max_retries)(run_job)
-    refs = {remote.remote(job): job for job in jobs}
+    # progress files only help where workers share the driver's filesystem (a local Ray)
+    refs = {remote.remote(job, None if address else progress_dir): job for job in jobs}
     try:
         while refs:
-            done, _ = ray.wait(list(refs), num_returns=1)
+            done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+            if not done:
+                yield None
             for ref in done:
                 job = refs.pop(ref)
                 try:
@@ -487,7 +521,7 @@ class _RunDir:
     def __init__(self, out: Path):
         self.out = out
         self.root = out / RUN_DIR
-        for sub in ("jobs", "logs", "failures", "workers"):
+        for sub in ("jobs", "logs", "failures", "workers", "progress"):
             (self.root / sub).mkdir(parents=True, exist_ok=True)
         self._lock_file = None
 
@@ -552,9 +586,10 @@ class _RunDir:
             shard = self.out / job.shard
             if shard.exists() and (rec is None or rec.get("status") not in FINISHED):
                 shard.unlink()
-        for p in (self.root / "workers").iterdir():
-            with contextlib.suppress(OSError):
-                p.unlink()
+        for sub in ("workers", "progress"):
+            for p in (self.root / sub).iterdir():
+                with contextlib.suppress(OSError):
+                    p.unlink()
 
 
 def run_jobs(
@@ -620,15 +655,21 @@ def run_jobs(
         failed: list[int] = []
         writer: DatasetWriter | None = None
         by_index = {j.index: j for j in jobs}
+        progress = run.root / "progress"
         kind = "inline" if workers == 0 else backend
         stream = _BACKENDS[kind](
             pending, workers=max(workers, 1), max_retries=max_retries, address=address,
-            pid_dir=str(run.root / "workers"), mp_context=mp_context,
+            pid_dir=str(run.root / "workers"), mp_context=mp_context, progress_dir=str(progress),
             log=lambda m: (bar.write(m) if progress else echo(m)),
         )
         t_session = time.perf_counter()
         try:
             for item in stream:
+                if item is None:  # a tick: add the steps of the jobs still running
+                    live = session_steps + _running_steps(progress)
+                    rate = live / max(time.perf_counter() - t_session, 1e-9)
+                    bar.set_postfix(samples=samples, steps_per_s=f"{rate:.0f}", failed=len(failed))
+                    continue
                 if isinstance(item, tuple):  # (job, why): the worker died too often
                     job, why = item
                     out_ = JobOutput(job.index, "error", error=why, log=[f"{job.name}: {why}"])
@@ -640,6 +681,8 @@ def run_jobs(
                         writer = DatasetWriter(root, info=out_.info, append=True)
                     writer.write(out_.samples, name=job.shard)
                 _commit(run, job, out_)
+                with contextlib.suppress(OSError):
+                    (progress / job.name).unlink()
                 if out_.status in FINISHED:
                     samples += len(out_.samples)
                     bar.update(1)
@@ -650,7 +693,8 @@ def run_jobs(
                 session_steps += int(out_.stats.get("env_steps", 0)) + int(
                     out_.episode.get("length", 0))
                 session_cpu += out_.cpu_seconds
-                rate = session_steps / max(time.perf_counter() - t_session, 1e-9)
+                live = session_steps + _running_steps(progress)
+                rate = live / max(time.perf_counter() - t_session, 1e-9)
                 bar.set_postfix(samples=samples, steps_per_s=f"{rate:.0f}", failed=len(failed))
         except KeyboardInterrupt:
             with contextlib.suppress(Exception):
@@ -669,6 +713,17 @@ def run_jobs(
         return summary
     finally:
         run.unlock()
+
+
+def _running_steps(progress: Path) -> int:
+    """Env steps so far of the jobs still running, from their progress files."""
+    total = 0
+    for p in progress.glob("job-*"):
+        if p.name.endswith(".tmp"):
+            continue
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            total += int(p.read_text().split()[0])
+    return total
 
 
 def _commit(run: _RunDir, job: JobSpec, out: JobOutput) -> None:
