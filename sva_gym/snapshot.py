@@ -254,6 +254,18 @@ def _copy_plain(value: Any, depth: int = 0) -> Any:
     return _NOT_PLAIN
 
 
+_EXCLUDE_SETS: dict[tuple[str, ...], frozenset[str]] = {}
+
+
+def _as_frozenset(exclude: Iterable[str]) -> frozenset[str]:
+    if type(exclude) is tuple:  # adapters pass the same module-level tuple every time
+        found = _EXCLUDE_SETS.get(exclude)
+        if found is None:
+            found = _EXCLUDE_SETS[exclude] = frozenset(exclude)
+        return found
+    return frozenset(exclude)
+
+
 def capture_attributes(obj: Any, exclude: Iterable[str] = ()) -> dict[str, Any]:
     """Copy every plain-data attribute of ``obj`` (numbers, arrays, containers of them).
 
@@ -261,6 +273,8 @@ def capture_attributes(obj: Any, exclude: Iterable[str] = ()) -> dict[str, Any]:
     themselves. This is the general mechanism that catches per-step Python state
     nobody listed: counters, flags, cached observations, target positions.
     """
+    if type(exclude) is not frozenset:
+        exclude = _as_frozenset(exclude)
     out = {}
     for k, v in vars(obj).items():
         if k in exclude:

@@ -7,6 +7,7 @@ calls the policy, and turns every visited edge into a :class:`~sva_gym.dataset.S
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -200,18 +201,93 @@ class _EnvCallbacks:
         self._goto(state)
         w = self.w
         g, disc = 0.0, 1.0
-        for _ in range(w.rollout_depth):
-            ex = self._execute(self._sample(obs, 1)[0])
-            g += disc * ex.reward
-            disc *= w.gamma**ex.steps
-            obs = ex.obs
-            if ex.done:
-                break
+        if self.probe is not None:
+            for _ in range(w.rollout_depth):
+                ex = self._execute(self._sample(obs, 1)[0])
+                g += disc * ex.reward
+                disc *= w.gamma**ex.steps
+                obs = ex.obs
+                if ex.done:
+                    break
+        else:
+            g, obs = self._rollout(obs)
         if self.guard and not finite_obs(obs):
             reason = "env returned a non-finite observation (NaN or inf) in a rollout"
             w.stats.add_failure(reason)
             raise BranchFailed(reason)
         return g
+
+
+    def _rollout(self, obs: Any) -> tuple[float, Any]:
+        """The rollout loop of :meth:`evaluate`, inlined: same numbers, fewer Python calls.
+
+        Rollouts are most of the search's env steps; with an 8 us env step the
+        call layers of ``_sample`` / ``_execute`` / ``execute`` cost as much as
+        the step. Chunks go through :meth:`_execute`.
+        """
+        w = self.w
+        st, policy, env, shape, gamma = w.stats, w.policy, w.env, w.action_shape, w.gamma
+        nd, guard, clock = len(shape), self.guard, time.perf_counter
+        g, disc = 0.0, 1.0
+        pol_t = step_t = 0.0
+        calls = steps = 0
+        try:
+            for _ in range(w.rollout_depth):
+                t0 = clock()
+                try:
+                    raw = policy.sample(obs, 1)
+                except Exception as exc:
+                    pol_t += clock() - t0
+                    raise _policy_error(exc, obs, 1) from exc
+                pol_t += clock() - t0
+                calls += 1
+                try:
+                    cand = as_candidates(raw, 1, shape)[0]
+                except PolicyError as exc:
+                    exc.obs = obs
+                    raise
+                if (cand.ndim if type(cand) is np.ndarray else np.ndim(cand)) != nd:  # a chunk
+                    ex = self._execute(cand)
+                    g += disc * ex.reward
+                    disc *= gamma**ex.steps
+                    obs = ex.obs
+                    if ex.done:
+                        break
+                    continue
+                t0 = clock()
+                try:
+                    obs, r, terminated, truncated, _ = env.step(cand)
+                except Exception as exc:
+                    step_t += clock() - t0
+                    steps += 1
+                    if not guard:
+                        raise
+                    reason = f"env.step raised {type(exc).__name__}: {exc} after 0 steps of a candidate"
+                    st.add_failure(reason)
+                    raise BranchFailed(reason) from exc
+                step_t += clock() - t0
+                steps += 1
+                r = float(r)
+                if not math.isfinite(r):
+                    err = EnvError(
+                        f"env returned a non-finite reward {r!r} after 0 steps of a candidate; "
+                        "the search cannot back up NaN/inf returns (check the env for instability)"
+                    )
+                    err.steps = 0
+                    if not guard:
+                        raise err
+                    st.add_failure(str(err))
+                    raise BranchFailed(str(err)) from err
+                g += disc * (0.0 + r)
+                disc *= gamma  # gamma ** 1
+                if terminated or truncated:
+                    break
+        finally:
+            st.policy_seconds += pol_t
+            st.policy_calls += calls
+            st.step_seconds += step_t
+            st.env_steps += steps
+        return g, obs
 
 
 def _policy_error(exc: Exception, obs: Any, n: int) -> PolicyError:
