@@ -1,4 +1,4 @@
-"""The ``sva`` command: check-restore, search, train, eval and passk from the shell.
+"""The ``sva`` command: check-restore, search, train, eval, passk, scale, calibrate, bench.
 
 Envs are Gymnasium ids (``CartPole-v1``) or ``module:function`` / ``file.py:function``
 factories returning an env; policies are ``module:function`` / ``file.py:function``
@@ -8,6 +8,8 @@ factories called with the env (``f(env) -> policy``), or ``random``.
     sva search --env CartPole-v1 --policy examples/cartpole_policy.py:make_policy --seeds 0:30 --out data
     sva train --data data --out q.pt
     sva eval --env CartPole-v1 --policy examples/cartpole_policy.py:make_policy --q q.pt --seeds 30:50
+    sva eval --env CartPole-v1 --policy examples/cartpole_policy.py:make_policy --seeds 0:50 --out ev
+    sva scale / sva calibrate (same arguments as eval), sva bench metaworld --profile quick
     sva passk --env CartPole-v1 --policy examples/cartpole_policy.py:make_policy --seeds 0:5 --rollouts 16
 """
 
@@ -172,6 +174,8 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
 def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
     from sva_gym.bench import render_report, run_task
 
+    if args.out is None:
+        raise ValueError(f"sva {args.command} needs --out DIR for its tables, JSON and plots")
     env = make_env(args.env, args.env_kwargs)
     policy = make_policy(args.policy, env)
     result = run_task(lambda: make_env(args.env, args.env_kwargs), policy, settings,
@@ -183,6 +187,9 @@ def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
     (out / "results.json").write_text(json.dumps(report, indent=1, default=float))
     text = render_report(report, out)
     (out / "report.md").write_text(text)
+    if getattr(args, "json", None):
+        Path(args.json).write_text(json.dumps({"format": "sva-gym/eval", "version": 1,
+                                               "episodes": result["episodes"]}, indent=1))
     print(text)
     print(f"tables -> {out / 'report.md'}, raw results -> {out / 'results.json'}, plots -> {out}")
     return result
@@ -191,7 +198,8 @@ def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from sva_gym.bench import ARMS
 
-    arms = tuple(a for a in args.arms.split(",") if a)
+    default = "base,sva" if args.q else ",".join(ARMS)
+    arms = tuple(a for a in (args.arms or default).split(",") if a)
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
@@ -205,11 +213,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     env = make_env(args.env, args.env_kwargs)
     policy = make_policy(args.policy, env)
     q = QModel.load(args.q, progress=False)
+    freq = args.frequency
+    if freq == "auto":
+        freq = "exact" if q.info.discrete_n else "kde"
+    lam = {"lambda_u": args.lambda_u, "lambda_p": args.lambda_p, "frequency": freq}
     build = {"base": lambda: BaseArm(policy),
-             "sva": lambda: BestOfNArm(policy, q, n=args.n, lambda_u=args.lambda_u,
-                                       lambda_p=args.lambda_p),
-             "n1": lambda: BestOfNArm(policy, q, n=1, lambda_u=args.lambda_u,
-                                      lambda_p=args.lambda_p, name="n1"),
+             "sva": lambda: BestOfNArm(policy, q, n=args.n, **lam),
+             "n1": lambda: BestOfNArm(policy, q, n=1, name="n1", **lam),
              "vote": lambda: VoteArm(policy, n=args.n),
              "oracle": lambda: OracleArm(policy, n=args.n, depth=args.oracle_depth,
                                          gamma=args.gamma)}
@@ -221,10 +231,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                         max_decisions=args.max_decisions,
                         stop_on_success=not args.no_stop_on_success, progress=not args.quiet)
     print(res.markdown())
-    out = Path(args.out)
-    res.to_json(out / "arms.json")
-    res.plot(out / "arms.png")
-    print(f"raw episodes -> {out / 'arms.json'}, plot -> {out / 'arms.png'}")
+    if args.json:
+        res.to_json(args.json)
+        print(f"raw episodes -> {args.json}")
+    if args.out:
+        res.to_json(Path(args.out) / "arms.json")
+        print(f"raw episodes -> {Path(args.out) / 'arms.json'}, plot -> "
+              f"{res.plot(Path(args.out) / 'arms.png')}")
     return 0
 
 
@@ -355,7 +368,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="search:held-out ratio of --seeds (default 3:2)")
         sp.add_argument("--val-seeds", type=parse_seeds, default=None,
                         help="seeds for the lambda sweep (never held-out seeds)")
-        sp.add_argument("--out", required=True, help="directory for tables, JSON and plots")
+        sp.add_argument("--out", default=None, help="directory for tables, JSON and plots")
         sp.add_argument("--task", help="task name in tables (default: --env)")
         sp.add_argument("--num-candidates", type=int, default=8, help="search candidates")
         sp.add_argument("--num-simulations", type=int, default=8)
@@ -363,7 +376,7 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--gamma", type=float, default=0.99)
         sp.add_argument("--c-puct", type=float, default=2.0)
         sp.add_argument("--max-decisions", type=int, default=None)
-        sp.add_argument("--n", type=int, default=8, help="act-time candidates N")
+        sp.add_argument("--n", type=int, default=16, help="act-time candidates N")
         sp.add_argument("--lambda-u", type=float, default=0.1)
         sp.add_argument("--lambda-p", type=float, default=0.1)
         sp.add_argument("--oracle-depth", type=int, default=2,
@@ -380,9 +393,11 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="held-out success of base, SVA, ablations, baselines, oracle")
     pipeline_args(e, "all seeds: search on the first 3/5, evaluate on the rest (with --q: "
                      "every seed is evaluated)")
-    e.add_argument("--arms", default=",".join(_ARMS),
-                   help=f"comma-separated, some of {','.join(_ARMS)}")
+    e.add_argument("--arms", default=None,
+                   help=f"comma-separated, some of {','.join(_ARMS)} (default: all; with --q: "
+                        "base,sva)")
     e.add_argument("--q", help="evaluate with this QModel instead of searching and training")
+    e.add_argument("--json", help="also write every raw episode outcome here")
     e.set_defaults(fn=_cmd_eval)
 
     sc = sub.add_parser("scale", help="success and latency of SVA against N")

@@ -317,10 +317,25 @@ def test_cli_scale_and_calibrate(tmp_path, capsys):
     assert "lambda sweep" in out and "Calibration" in out
 
 
+def test_cli_eval_with_a_trained_q(tmp_path, capsys):
+    data, q = str(tmp_path / "data"), str(tmp_path / "q.pt")
+    assert main(["search", *CARTPOLE, "--seeds", "0:2", "--num-simulations", "4",
+                 "--rollout-depth", "3", "--out", data]) == 0
+    assert main(["train", "--data", data, "--out", q, "--epochs", "2", "--quiet"]) == 0
+    assert main(["eval", *CARTPOLE, "--q", q, "--seeds", "5:7", "--n", "4",
+                 "--json", str(tmp_path / "e.json")]) == 0
+    res = EvalResults.from_json(tmp_path / "e.json")
+    assert res.arms == ["base", "sva"] and len(res) == 4
+    assert main(["eval", *CARTPOLE, "--q", q, "--seeds", "5:7", "--arms", "preference"]) == 2
+    assert "train their own models" in capsys.readouterr().err
+
+
 def test_cli_errors(capsys):
     assert main(["eval", *CARTPOLE, *TINY, "--arms", "base,magic", "--out", "x"]) == 2
     assert "unknown arms ['magic']" in capsys.readouterr().err
     assert main(["calibrate", *CARTPOLE, *TINY, "--out", "x"]) == 2
     assert "needs --val-seeds" in capsys.readouterr().err
+    assert main(["scale", *CARTPOLE, *TINY]) == 2
+    assert "needs --out DIR" in capsys.readouterr().err
     assert main(["bench", "nosuch", "--out", "x"]) == 2
     assert "unknown suite 'nosuch'" in capsys.readouterr().err
