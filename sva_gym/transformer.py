@@ -244,7 +244,7 @@ class TransformerQModel:
         self.history: list[dict[str, float]] = []
         self.action_tokenizer: ActionTokenizer | None = None
         self.tokenizer = _load_tokenizer(Path(cfg.model_path))
-        self._backbone_hash: str | None = None
+        self._text_cache: dict[str, tuple[int, ...]] = {}
 
     # -- network ------------------------------------------------------------------------
     def _uses_fast(self) -> bool:
@@ -274,6 +274,7 @@ class TransformerQModel:
         backbone = peft.get_peft_model(base, lora)
         emb = base.get_input_embeddings()
         self.vocab = emb.num_embeddings
+        self.max_length = getattr(base.config, "max_position_embeddings", None)
         d = emb.embedding_dim
 
         new = [VALUE_TOKEN, OBS_TOKEN, ACTION_START, ACTION_END]
@@ -351,11 +352,11 @@ class TransformerQModel:
 
     # -- prompts --------------------------------------------------------------------------
     def _text_ids(self, text: str) -> list[int]:
-        return list(self._encode_text(text))
-
-    @functools.lru_cache(maxsize=4096)  # noqa: B019 - a few short fixed strings per model
-    def _encode_text(self, text: str) -> tuple[int, ...]:
-        return tuple(self.tokenizer(text, add_special_tokens=False)["input_ids"])
+        ids = self._text_cache.get(text)
+        if ids is None:  # a few short fixed strings per model: labels, instructions, numbers
+            ids = self._text_cache[text] = tuple(
+                self.tokenizer(text, add_special_tokens=False)["input_ids"])
+        return list(ids)
 
     def _action_ids(self, actions: np.ndarray) -> list[list[int]]:
         """Token ids of ``[N, *action_shape]`` actions, each wrapped in ``<ACT> .. </ACT>``."""
@@ -402,9 +403,17 @@ class TransformerQModel:
         return prefix + self._action_ids(np.asarray(s.action, np.float64)[None])[0] + [
             self.new_tokens[VALUE_TOKEN]]  # fmt: skip
 
+    def _check_length(self, length: int) -> None:
+        if self.max_length is not None and length > self.max_length:
+            raise ValueError(
+                f"a prompt of {length} tokens exceeds the backbone's {self.max_length} positions; "
+                "use obs_encoding='embed', a shorter history_len or a shorter instruction"
+            )
+
     def _collate(self, seqs: list[list[int]], obs_z: np.ndarray):
         torch = _torch()
         length = max(map(len, seqs))
+        self._check_length(length)
         pad = self.tokenizer.pad_token_id or 0
         ids = torch.full((len(seqs), length), pad, dtype=torch.long)
         mask = torch.zeros((len(seqs), length), dtype=torch.long)
@@ -584,6 +593,7 @@ class TransformerQModel:
         cache.batch_repeat_interleave(len(suffixes))
         s_ids, _, value_pos, _ = self._collate(suffixes, np.zeros((len(suffixes), 0), np.float32))
         p, s = len(prefix), s_ids.shape[1]
+        self._check_length(p + s)
         out = net.backbone(
             inputs_embeds=net.embed(s_ids), use_cache=True, **{self._cache_kw: cache},
             attention_mask=torch.ones((len(suffixes), p + s), dtype=torch.long, device=dev),

@@ -228,6 +228,8 @@ def test_error_paths(decoder, fitted_decoder, tmp_path):
         q.fit(sva_gym.ValueDataset())
     with pytest.raises(ValueError, match=r"trained on candidates of shape \(3, 2\), got \(2,\)"):
         fitted_decoder.predict(np.zeros(3), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="a prompt of 3.. tokens exceeds the backbone's 256 positions"):
+        fitted_decoder.predict(np.zeros(3), np.zeros((2, 3, 2)), instruction="go " * 300)
     with pytest.raises(ValueError, match="cannot choose LoRA targets for Sequential"):
         lora_targets(torch.nn.Sequential(torch.nn.Linear(2, 2)))
     # the backbone is recorded by path and hash, and checked on load
