@@ -205,7 +205,7 @@ def table_scaling(reps: int, quick: bool) -> str:
                                env_kwargs={"seed": 0},
                                settings=SearchSettings(num_candidates=8, num_simulations=8,
                                                        rollout_depth=10,
-                                                       max_decisions=12 if not quick else 4)),
+                                                       max_decisions=40 if not quick else 12)),
     }
     for family, jobs in cases.items():
         base: dict[str, float] = {}
