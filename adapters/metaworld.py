@@ -84,12 +84,14 @@ class SeedOnReset(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def make_metaworld(env_name: str, *, seed: int | None = None, **kwargs: Any) -> gym.Env:
+def make_metaworld(env_name: str, *, seed: int | None = 0, **kwargs: Any) -> gym.Env:
     """``gym.make("Meta-World/MT1", env_name=...)`` whose ``reset(seed=s)`` is reproducible.
 
     Args:
         env_name: a v3 task name, e.g. ``"pick-place-v3"``.
-        seed: passed to ``gym.make`` (seeds the env at construction).
+        seed: passed to ``gym.make``: it seeds the draw of the task's 50 start
+            configurations at construction. The default 0 makes that list the same in
+            every process; ``None`` draws it from NumPy's global generator.
         **kwargs: further keyword arguments for ``gym.make`` (``max_episode_steps``, ...).
 
     Returns:
