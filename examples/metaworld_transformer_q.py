@@ -141,7 +141,8 @@ def main() -> None:
     seeds = range(1000, 1000 + args.eval_episodes)
     results = {"expert": [run(env, lambda o: policy.sample(o, 1)[0], s) for s in seeds]}
     for name in ("mlp", "transformer-embed"):
-        best = sva_gym.BestOfNPolicy(policy, models[name], n=args.n)
+        kw = {"instruction": instruction} if name != "mlp" else {}
+        best = sva_gym.BestOfNPolicy(policy, models[name], n=args.n, **kw)
         t0 = time.perf_counter()
         results[name] = [run(env, best.act, s) for s in seeds]
         print(f"eval {name} [{time.perf_counter() - t0:.0f}s]")

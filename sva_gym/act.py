@@ -64,10 +64,12 @@ class BestOfNPolicy:
         n: candidates per decision (N).
         lambda_u: weight of the ensemble std (uncertainty penalty).
         lambda_p: weight of the log empirical frequency (agreement bonus).
+        instruction: a language instruction passed to Q-models whose ``predict``
+            takes one (the transformer Q-model); ``None`` passes nothing.
     """
 
     def __init__(self, policy: Any, q_model: _Scorer, n: int = 16, lambda_u: float = 0.1,
-                 lambda_p: float = 0.1):
+                 lambda_p: float = 0.1, *, instruction: str | None = None):
         check_policy(policy)
         if not callable(getattr(q_model, "predict", None)):
             raise TypeError(
@@ -80,6 +82,12 @@ class BestOfNPolicy:
             raise ValueError(f"lambda_u and lambda_p must be >= 0, got {lambda_u}, {lambda_p}")
         self.policy, self.q_model = policy, q_model
         self.n, self.lambda_u, self.lambda_p = int(n), float(lambda_u), float(lambda_p)
+        self.instruction = instruction
+
+    def _predict(self, obs: Any, cands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.instruction is None:
+            return self.q_model.predict(obs, cands)
+        return self.q_model.predict(obs, cands, instruction=self.instruction)
 
     def propose(self, obs: Any, n: int | None = None) -> np.ndarray:
         """``[n, ...]`` candidates from the frozen policy, checked against the Q-model's shape."""
@@ -92,7 +100,7 @@ class BestOfNPolicy:
     def score(self, obs: Any, candidates: Any) -> CandidateScores:
         """Score ``candidates`` ``[N, ...]`` in one batched Q call; returns every term."""
         cands = np.asarray(candidates)
-        mean, std = self.q_model.predict(obs, cands)
+        mean, std = self._predict(obs, cands)
         mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
         log_p = empirical_log_frequency(cands)
         total = mean - self.lambda_u * std + self.lambda_p * log_p
@@ -109,7 +117,7 @@ class BestOfNPolicy:
     def sample(self, obs: Any, n: int) -> np.ndarray:
         """``n`` independent best-of-N choices (``n * N`` proposals, one Q batch)."""
         cands = self.propose(obs, n * self.n)
-        mean, std = self.q_model.predict(obs, cands)
+        mean, std = self._predict(obs, cands)
         picks = []
         for g in range(n):
             part = slice(g * self.n, (g + 1) * self.n)

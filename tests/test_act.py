@@ -83,3 +83,14 @@ def test_bad_arguments():
 
     with pytest.raises(sva_gym.PolicyError, match="returned 15 candidates; expected 16"):
         sva_gym.BestOfNPolicy(Short(), q).act(None)
+
+
+def test_instruction_is_passed_to_q_models_that_take_one():
+    class Instructed(TableQ):
+        def predict(self, obs, candidates, *, instruction=None):
+            self.seen = instruction
+            return super().predict(obs, candidates)
+
+    q = Instructed(mean=[0.0, 1.0], std=[0.0, 0.0])
+    pi = sva_gym.BestOfNPolicy(FixedProposer(), q, n=4, instruction="push the puck")
+    assert int(pi.act(None)) == 1 and q.seen == "push the puck"
