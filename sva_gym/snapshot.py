@@ -614,6 +614,8 @@ def check_restore(
             record(10)
             put(edge)
             replay("near time limit", edge_acts, edge_outs)
+    for _ in range(20):  # steady-state cost: one-time work (first graph walks) dominates a few calls
+        put(take())
     report.snapshot_us = 1e6 * float(np.median(timings["snapshot"]))
     report.restore_us = 1e6 * float(np.median(timings["restore"]))
     report.step_us = 1e6 * float(np.median(timings["step"]))
