@@ -31,6 +31,7 @@ from sva_gym.dataset import ValueDataset
 from sva_gym.evaluate import (
     BaseArm,
     BestOfNArm,
+    CentredQ,
     EvalResults,
     OracleArm,
     PassAtKResult,
@@ -81,6 +82,9 @@ class Settings:
     qmodel: dict[str, Any] = field(default_factory=dict)
     q_targets: str = "advantage"  # "q" (raw returns) or "advantage" (centred per state)
     frequency: str = "auto"  # log p term: "exact", "kde", "auto" (kde for float actions)
+    # Q-model inputs: "chunk" (the raw candidate) or "centred" / "centred-first" (its offset
+    # from the mean of the state's candidates, all steps / the chunk's first step; CentredQ)
+    q_inputs: str = "chunk"
     stop_on_success: bool = True
     success: str = "info"
 
@@ -199,8 +203,17 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         return advantage_targets(d) if s.q_targets == "advantage" else d
 
     q_hp = {"progress": False, **s.qmodel}
+    if s.q_inputs not in ("chunk", "centred", "centred-first"):
+        raise ValueError(f"unknown q_inputs {s.q_inputs!r}; expected one of 'chunk', 'centred', "
+                         "'centred-first'")
+
+    def new_q() -> Any:
+        if s.q_inputs == "chunk":
+            return QModel(**q_hp)
+        return CentredQ(QModel(**q_hp), first_step=s.q_inputs == "centred-first")
+
     t0 = time.perf_counter()
-    q = QModel(**q_hp).fit(targets(ds))
+    q = new_q().fit(targets(ds))
     stage("fit_q", t0)
     models: dict[str, Any] = {"sva": q}
     if "no-mcts" in s.arms:
@@ -211,7 +224,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
             gamma=s.gamma, max_decisions=s.max_decisions, step_budget=out["search"]["env_steps"],
             task=task)
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
-        models["no-mcts"] = QModel(**q_hp).fit(targets(ds_mc))
+        models["no-mcts"] = new_q().fit(targets(ds_mc))
         stage("no_mcts_data_and_fit", t0)
     if "preference" in s.arms:
         t0 = time.perf_counter()
@@ -264,7 +277,9 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         cal, cstats = search_dataset(env, policy, held[: s.calib_seeds], s,
                                      max_decisions=s.calib_decisions, task=task)
         out["calibration"] = {"samples": len(cal), "env_steps": cstats["env_steps"],
-                              "bins": calibration_table(q, targets(cal)),
+                              "bins": (calibration_table(q, targets(cal))
+                                       if s.q_inputs == "chunk" else
+                                       calibration_table(q.q, q.transform(targets(cal)))),
                               "pairwise_accuracy": {
                                   name: pairwise_accuracy(m, cal)[0]
                                   for name, m in models.items()},
@@ -288,8 +303,17 @@ class TaskSpec:
 
 
 SUITES: dict[str, tuple[TaskSpec, ...]] = {
-    # pass@1 (chunk 5, step noise, 10 seeds, measured here): 0.5, 0.3, 0.6, 0.3
+    # one noise offset held for each 5-step chunk (candidates differ systematically);
+    # pass@1 on search seeds 0-5 (2 rollouts each, measured here): 0.50, 0.50, ~0.45, 0.33
     "metaworld": (
+        TaskSpec("push-v3", 0.3, noise="chunk"),
+        TaskSpec("pick-place-v3", 0.6, noise="chunk"),
+        TaskSpec("peg-insert-side-v3", 0.45, noise="chunk"),
+        TaskSpec("assembly-v3", 0.3, noise="chunk"),
+    ),
+    # the first suite: noise per step inside the chunk
+    # pass@1 (chunk 5, step noise, 10 seeds, measured here): 0.5, 0.3, 0.6, 0.3
+    "metaworld-step": (
         TaskSpec("push-v3", 0.5),
         TaskSpec("pick-place-v3", 1.0),
         TaskSpec("peg-insert-side-v3", 1.0),
@@ -297,15 +321,21 @@ SUITES: dict[str, tuple[TaskSpec, ...]] = {
     ),
 }
 
+_QUICK_V1 = Settings(
+    seeds=tuple(range(10)), val_seeds=tuple(range(500, 504)), passk_seeds=3,
+    passk_rollouts=8, num_candidates=4, num_simulations=8, rollout_depth=3, search_every=2,
+    n=8, oracle_depth=1, eval_repeats=3, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1,
+    calib_decisions=8, lambda_u_grid=(0.0, 0.5), lambda_p_grid=(3.0, 30.0),
+    qmodel={"epochs": 30},
+)
+
 PROFILES: dict[str, Settings] = {
-    # about 15 min on 2 shared cores: 6 search / 4 held-out seeds per task
-    "quick": Settings(
-        seeds=tuple(range(10)), val_seeds=tuple(range(500, 504)), passk_seeds=3,
-        passk_rollouts=8, num_candidates=4, num_simulations=8, rollout_depth=3, search_every=2,
-        n=8, oracle_depth=1, eval_repeats=3, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=1,
-        calib_decisions=8, lambda_u_grid=(0.0, 0.5), lambda_p_grid=(3.0, 30.0),
-        qmodel={"epochs": 30},
-    ),
+    # about 10-15 min on 2 shared cores: 6 search / 4 held-out seeds per task; the Q-model
+    # scores each candidate's offset from the mean of its state's candidates (CentredQ)
+    "quick": replace(_QUICK_V1, q_inputs="centred"),
+    # the first quick profile (raw chunks into the Q-model); with suite metaworld-step it is
+    # the run recorded first in BENCHMARKS.md
+    "quick-v1": _QUICK_V1,
     # hours on 2 cores: 30 search / 20 held-out seeds per task, paper-like search settings
     "full": Settings(
         seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,

@@ -58,6 +58,7 @@ __all__ = [
     "Arm",
     "BaseArm",
     "BestOfNArm",
+    "CentredQ",
     "EpisodeRecord",
     "EvalResults",
     "OracleArm",
@@ -772,6 +773,47 @@ def kde_log_frequency(candidates: np.ndarray) -> np.ndarray:
     off = d2[~np.eye(len(flat), dtype=bool)]
     h2 = float(np.median(off)) if off.size and np.median(off) > 0 else 1.0
     return np.log(np.exp(-0.5 * d2 / h2).mean(1))
+
+
+class CentredQ:
+    """A Q-model on each candidate's offset from the mean of its state's candidates.
+
+    Best-of-N only compares the candidates of one state. A Q-model on raw
+    chunks has to learn where the policy's mean action is before it can tell a
+    good offset from a bad one, and at ~1,000 samples it does not (it then
+    extrapolates to the outlying candidates). Here the candidates of a state
+    (the K searched edges in training, the N proposals when acting) are
+    centred on their mean, and ``first_step`` keeps only the chunk's first
+    action (with per-chunk noise every step of a chunk carries the same offset).
+
+    >>> from sva_gym import Sample
+    >>> c = CentredQ(None, first_step=True)
+    >>> c.features(np.array([[[0.0], [0.0]], [[2.0], [2.0]]])).tolist()
+    [[[-1.0]], [[1.0]]]
+    """
+
+    def __init__(self, q: Any, *, first_step: bool = False):
+        self.q, self.first_step = q, first_step
+
+    def features(self, candidates: Any) -> np.ndarray:
+        c = np.asarray(candidates, np.float32)
+        f = c - c.mean(0, keepdims=True)
+        return f[:, :1] if self.first_step and f.ndim >= 3 else f
+
+    def transform(self, dataset: ValueDataset) -> ValueDataset:
+        """The dataset with every state's candidates replaced by their features."""
+        out = []
+        for idx in state_groups(dataset):
+            feats = self.features(np.stack([np.asarray(dataset[i].action) for i in idx]))
+            out.extend(replace(dataset[i], action=f) for i, f in zip(idx, feats, strict=True))
+        return ValueDataset(out)
+
+    def fit(self, dataset: ValueDataset) -> CentredQ:
+        self.q.fit(self.transform(dataset))
+        return self
+
+    def predict(self, obs: Any, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
+        return self.q.predict(obs, self.features(candidates))
 
 
 # ---------------------------------------------------------------- calibration

@@ -339,3 +339,33 @@ def test_cli_errors(capsys):
     assert "needs --out DIR" in capsys.readouterr().err
     assert main(["bench", "nosuch", "--out", "x"]) == 2
     assert "unknown suite 'nosuch'" in capsys.readouterr().err
+
+
+def test_centred_q_scores_offsets_from_the_state_mean():
+    from sva_gym.dataset import Sample, ValueDataset
+    from sva_gym.evaluate import CentredQ
+
+    class Rec:
+        def fit(self, ds):
+            self.ds = ds
+            return self
+
+        def predict(self, obs, cands):
+            c = np.asarray(cands).reshape(len(cands), -1)
+            return c[:, 0], np.zeros(len(c))
+
+    ds = ValueDataset(Sample(obs=np.zeros(2), action=np.full((3, 2), a), target=float(a))
+                      for a in (1.0, 3.0))
+    c = CentredQ(Rec(), first_step=True).fit(ds)
+    assert [s.action.tolist() for s in c.q.ds] == [[[-1.0, -1.0]], [[1.0, 1.0]]]
+    mean, _ = c.predict(np.zeros(2), np.stack([np.full((3, 2), 5.0), np.full((3, 2), 7.0)]))
+    assert mean.tolist() == [-1.0, 1.0]
+    assert CentredQ(Rec()).features(np.ones((2, 3, 2))).shape == (2, 3, 2)
+
+
+def test_bench_profiles_and_q_inputs():
+    from sva_gym.bench import PROFILES, SUITES
+
+    assert PROFILES["quick"].q_inputs == "centred" and PROFILES["quick-v1"].q_inputs == "chunk"
+    assert {t.noise for t in SUITES["metaworld"]} == {"chunk"}
+    assert {t.noise for t in SUITES["metaworld-step"]} == {"step"}
