@@ -228,7 +228,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         stage("no_mcts_data_and_fit", t0)
     if "preference" in s.arms:
         t0 = time.perf_counter()
-        models["preference"] = PreferenceScorer(seed=q.config.seed).fit(ds)
+        models["preference"] = PreferenceScorer(seed=getattr(q, "q", q).config.seed).fit(ds)
         out["preference"] = {"pairs": models["preference"].num_pairs}
         stage("fit_preference", t0)
     lu, lp = s.lambda_u, s.lambda_p
