@@ -153,6 +153,30 @@ def instability_probe(env: gym.Env) -> Callable[[], int] | None:
     return count
 
 
+def step_raised(exc: Exception, steps: int) -> EnvError:
+    """The :class:`EnvError` for an ``env.step`` that raised after ``steps`` steps of a candidate."""
+    err = EnvError(f"env.step raised {type(exc).__name__}: {exc} after {steps} steps of a candidate")
+    err.steps = steps
+    return err
+
+
+def nonfinite_reward(r: float, steps: int) -> EnvError:
+    """The :class:`EnvError` for a NaN/inf reward after ``steps`` steps of a candidate."""
+    err = EnvError(
+        f"env returned a non-finite reward {r!r} after {steps} steps of a candidate; "
+        "the search cannot back up NaN/inf returns (check the env for instability)"
+    )
+    err.steps = steps
+    return err
+
+
+def went_unstable(steps: int) -> EnvError:
+    """The :class:`EnvError` for a simulator that flagged instability after ``steps`` steps."""
+    err = EnvError(f"the simulator went unstable after {steps} steps of a candidate")
+    err.steps = steps
+    return err
+
+
 def execute(
     env: gym.Env,
     candidate: np.ndarray,
@@ -190,23 +214,14 @@ def execute(
                 step_time[0] += time.perf_counter() - t0
             if not guard:
                 raise
-            err = EnvError(f"env.step raised {type(exc).__name__}: {exc} after 0 steps of a candidate")
-            err.steps = 0
-            raise err from exc
+            raise step_raised(exc, 0) from exc
         if step_time is not None:
             step_time[0] += time.perf_counter() - t0
         r = float(r)
         if not math.isfinite(r):
-            err = EnvError(
-                f"env returned a non-finite reward {r!r} after 0 steps of a candidate; "
-                "the search cannot back up NaN/inf returns (check the env for instability)"
-            )
-            err.steps = 0
-            raise err
+            raise nonfinite_reward(r, 0)
         if guard and probe is not None and probe() > before:
-            err = EnvError("the simulator went unstable after 0 steps of a candidate")
-            err.steps = 0
-            raise err
+            raise went_unstable(0)
         return Execution(obs, 0.0 + r, 0.0 + r, 1, bool(terminated), bool(truncated), info,
                          _success_in(info))
     chunk = candidate if ndim == action_ndim + 1 else (candidate,)
@@ -226,27 +241,16 @@ def execute(
             except Exception as exc:  # noqa: BLE001 - any simulator error fails the branch
                 if step_time is not None:
                     step_time[0] += clock() - t0
-                err = EnvError(
-                    f"env.step raised {type(exc).__name__}: {exc} after {steps} steps of a candidate"
-                )
-                err.steps = steps
-                raise err from exc
+                raise step_raised(exc, steps) from exc
         else:
             obs, r, terminated, truncated, info = env.step(action)
         if step_time is not None:
             step_time[0] += clock() - t0
         r = float(r)
         if not math.isfinite(r):
-            err = EnvError(
-                f"env returned a non-finite reward {r!r} after {steps} steps of a candidate; "
-                "the search cannot back up NaN/inf returns (check the env for instability)"
-            )
-            err.steps = steps
-            raise err
+            raise nonfinite_reward(r, steps)
         if guard and probe is not None and probe() > before:
-            err = EnvError(f"the simulator went unstable after {steps} steps of a candidate")
-            err.steps = steps
-            raise err
+            raise went_unstable(steps)
         total += disc * r
         raw += r
         disc *= gamma

@@ -28,6 +28,8 @@ from sva_gym.rollout import (
     execute,
     finite_obs,
     instability_probe,
+    nonfinite_reward,
+    step_raised,
     success_fn,
 )
 from sva_gym.search import BranchFailed, Transition, run_mcts
@@ -262,18 +264,14 @@ class _EnvCallbacks:
                     steps += 1
                     if not guard:
                         raise
-                    reason = f"env.step raised {type(exc).__name__}: {exc} after 0 steps of a candidate"
+                    reason = str(step_raised(exc, 0))
                     st.add_failure(reason)
                     raise BranchFailed(reason) from exc
                 step_t += clock() - t0
                 steps += 1
                 r = float(r)
                 if not math.isfinite(r):
-                    err = EnvError(
-                        f"env returned a non-finite reward {r!r} after 0 steps of a candidate; "
-                        "the search cannot back up NaN/inf returns (check the env for instability)"
-                    )
-                    err.steps = 0
+                    err = nonfinite_reward(r, 0)
                     if not guard:
                         raise err
                     st.add_failure(str(err))
