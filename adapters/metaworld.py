@@ -28,14 +28,13 @@ from typing import Any
 import gymnasium as gym
 
 from sva_gym.errors import require_package
-from sva_gym.snapshot import capture_attributes, restore_attributes
 
 # Checked before the MuJoCo adapter is imported, so the hint names the right extra.
 require_package("mujoco", extra="metaworld")
 metaworld = require_package("metaworld", extra="metaworld")
 
 from sva_gym.adapters.mujoco import SKIP as _MUJOCO_SKIP  # noqa: E402
-from sva_gym.adapters.mujoco import MujocoState, physics_of  # noqa: E402
+from sva_gym.adapters.mujoco import MujocoAdapter  # noqa: E402
 
 __all__ = ["ADAPTER", "MetaWorldAdapter", "SeedOnReset", "make_metaworld"]
 
@@ -43,21 +42,15 @@ __all__ = ["ADAPTER", "MetaWorldAdapter", "SeedOnReset", "make_metaworld"]
 _SKIP = (*_MUJOCO_SKIP, "goal_space", "_random_reset_space", "sawyer_observation_space")
 
 
-class MetaWorldAdapter:
-    """Adapter for Meta-World's ``SawyerXYZEnv`` (all v3 tasks)."""
+class MetaWorldAdapter(MujocoAdapter):
+    """Adapter for Meta-World's ``SawyerXYZEnv`` (all v3 tasks): the MuJoCo snapshot with
+    Meta-World's reset-only spaces skipped."""
 
     name = "metaworld"
+    skip = _SKIP
 
     def matches(self, env: Any) -> bool:
         return isinstance(env, metaworld.SawyerXYZEnv)
-
-    def get_state(self, env: Any) -> MujocoState:
-        physics, derived = physics_of(env.model, env.data).get()
-        return MujocoState(physics, derived, capture_attributes(env, _SKIP))
-
-    def set_state(self, env: Any, state: MujocoState) -> None:
-        physics_of(env.model, env.data).set((state.physics, state.derived))
-        restore_attributes(env, state.attributes)
 
 
 ADAPTER = MetaWorldAdapter()

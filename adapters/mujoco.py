@@ -150,13 +150,14 @@ class MujocoAdapter:
     """
 
     name = "mujoco"
+    skip: tuple[str, ...] = SKIP  # attributes that are objects or reset-only, never per-step state
 
     def matches(self, env: Any) -> bool:
         return is_mujoco_pair(getattr(env, "model", None), getattr(env, "data", None))
 
     def get_state(self, env: Any) -> MujocoState:
         physics, derived = physics_of(env.model, env.data).get()
-        return MujocoState(physics, derived, capture_attributes(env, SKIP))
+        return MujocoState(physics, derived, capture_attributes(env, self.skip))
 
     def set_state(self, env: Any, state: MujocoState) -> None:
         physics_of(env.model, env.data).set((state.physics, state.derived))
