@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from sva_gym.errors import require_package
-from sva_gym.policies import GaussianPolicy
+from sva_gym.policies import GaussianPolicy, MixturePolicy
 
 __all__ = [
     "lift_controller",
@@ -41,8 +41,17 @@ def metaworld_expert(
     chunk: int = 1,
     noise: str = "step",
     seed: int | None = None,
-) -> GaussianPolicy:
+    bias: float = 0.0,
+    bias_weight: float = 0.0,
+) -> GaussianPolicy | MixturePolicy:
     """Meta-World's scripted expert for ``env_name`` plus Gaussian noise, clipped to [-1, 1].
+
+    With ``bias_weight > 0`` the policy is bimodal (a :class:`sva_gym.MixturePolicy`):
+    each candidate comes, with probability ``bias_weight``, from a mis-calibrated mode
+    whose hand motion carries a constant offset ``bias`` on x and y (under the experts'
+    P-gain of 10 an offset of 0.3 leaves the hand ~3 cm off its target), and otherwise
+    from the expert; both modes add the same Gaussian noise. With ``bias_weight > 0.5`` the
+    most frequent proposal is the wrong one.
 
     >>> pi = metaworld_expert("reach-v3", sigma=0.5, seed=0)  # doctest: +SKIP
     >>> pi.sample(obs, 16).shape  # doctest: +SKIP
@@ -54,7 +63,11 @@ def metaworld_expert(
         chunk: steps per candidate.
         noise: ``"step"`` (independent per step) or ``"chunk"`` (one draw per chunk).
         seed: seed of the policy's generator.
+        bias: offset of the mis-calibrated mode's x and y action.
+        bias_weight: probability of the mis-calibrated mode (0: the plain noisy expert).
     """
+    if not 0.0 <= bias_weight <= 1.0:
+        raise ValueError(f"bias_weight must be in [0, 1], got {bias_weight}")
     policies = require_package("metaworld.policies", extra="metaworld", package="metaworld")
     try:
         expert = policies.ENV_POLICY_MAP[env_name]()
@@ -63,9 +76,18 @@ def metaworld_expert(
             f"no scripted Meta-World policy for {env_name!r}; expected one of "
             f"{sorted(policies.ENV_POLICY_MAP)[:5]}... ({len(policies.ENV_POLICY_MAP)} tasks)"
         ) from None
-    return GaussianPolicy(
+    clean = GaussianPolicy(
         expert.get_action, sigma=sigma, chunk=chunk, noise=noise, low=-1.0, high=1.0, seed=seed
     )
+    if bias_weight == 0.0:
+        return clean
+    offset = np.array([bias, bias, 0.0, 0.0])
+
+    def miscalibrated(obs: np.ndarray) -> np.ndarray:
+        return np.asarray(expert.get_action(obs), np.float64) + offset
+
+    wrong = GaussianPolicy(miscalibrated, sigma=sigma, chunk=chunk, noise=noise, low=-1.0, high=1.0)
+    return MixturePolicy([clean, wrong], [1.0 - bias_weight, bias_weight], seed=seed)
 
 
 # ---------------------------------------------------------------- robosuite

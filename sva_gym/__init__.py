@@ -16,7 +16,7 @@ from sva_gym.errors import (
     SvaError,
 )
 from sva_gym.metrics import pass_at_k, pass_at_k_curve, wilson_interval
-from sva_gym.policies import EpsilonGreedyPolicy, GaussianPolicy
+from sva_gym.policies import EpsilonGreedyPolicy, GaussianPolicy, MixturePolicy
 from sva_gym.protocols import LogProbPolicy, SamplingPolicy, StatefulEnv
 from sva_gym.qmodel import QModel, QModelConfig
 from sva_gym.rollout import Episode, run_episode
@@ -45,6 +45,7 @@ __all__ = [
     "Episode",
     "EpsilonGreedyPolicy",
     "GaussianPolicy",
+    "MixturePolicy",
     "LogProbPolicy",
     "PolicyError",
     "QModel",

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["EpsilonGreedyPolicy", "GaussianPolicy"]
+__all__ = ["EpsilonGreedyPolicy", "GaussianPolicy", "MixturePolicy"]
 
 
 def _as_callable(fn: Any) -> Callable[[Any], np.ndarray]:
@@ -154,3 +154,69 @@ class EpsilonGreedyPolicy:
         greedy = int(self.fn(obs))
         p = self.epsilon / self.n_actions + (1 - self.epsilon) * (np.asarray(candidates) == greedy)
         return np.log(np.maximum(p, 1e-300))
+
+
+class MixturePolicy:
+    """A multimodal frozen policy: each candidate comes from one of several modes.
+
+    Real policies trained on mixed demonstrations often propose a few distinct
+    behaviours, and the most frequent one need not be the one that works. Each
+    ``sample(obs, n)`` draws a mode per candidate (with ``weights``) and then the
+    candidate from that mode; ``log_prob`` is the mixture density
+    ``log sum_m w_m p_m(candidate)``.
+
+    >>> zero = GaussianPolicy(lambda obs: np.zeros(2), sigma=0.1)
+    >>> one = GaussianPolicy(lambda obs: np.ones(2), sigma=0.1)
+    >>> pi = MixturePolicy([zero, one], weights=[0.5, 0.5], seed=0)
+    >>> pi.sample(np.zeros(3), 4).shape
+    (4, 2)
+
+    Args:
+        modes: policies with ``sample(obs, n)`` returning arrays of one shape, and
+            ``log_prob`` when PUCT priors or ``log_prob`` of the mixture are used.
+        weights: probability of each mode (non-negative, summing to 1).
+        seed: seeds the mode choice, and mode ``i`` with ``seed + 1 + i`` where it has ``seed``.
+    """
+
+    def __init__(self, modes: list[Any], weights: list[float] | np.ndarray, *, seed: int | None = None):
+        if not modes:
+            raise ValueError("MixturePolicy needs at least one mode")
+        w = np.asarray(weights, np.float64)
+        if w.shape != (len(modes),):
+            raise ValueError(f"weights must have one entry per mode ({len(modes)}), got shape {w.shape}")
+        if (w < 0).any() or not np.isclose(w.sum(), 1.0):
+            raise ValueError(f"weights must be non-negative and sum to 1, got {w.tolist()}")
+        for i, m in enumerate(modes):
+            if not callable(getattr(m, "sample", None)):
+                raise TypeError(f"mode {i} ({type(m).__name__}) has no sample(obs, n) method")
+        self.modes, self.weights = list(modes), w
+        self.seed(seed)
+
+    def seed(self, seed: int | None) -> None:
+        """Reseed the mode choice and every mode that has ``seed``."""
+        self.rng = np.random.default_rng(seed)
+        for i, m in enumerate(self.modes):
+            if callable(getattr(m, "seed", None)):
+                m.seed(None if seed is None else seed + 1 + i)
+
+    def sample(self, obs: Any, n: int) -> np.ndarray:
+        which = self.rng.choice(len(self.modes), size=n, p=self.weights)
+        out: np.ndarray | None = None
+        for i, m in enumerate(self.modes):
+            rows = np.flatnonzero(which == i)
+            if len(rows) == 0:
+                continue
+            part = np.asarray(m.sample(obs, len(rows)))
+            if out is None:
+                out = np.empty((n, *part.shape[1:]), part.dtype)
+            out[rows] = part
+        assert out is not None
+        return out
+
+    def log_prob(self, obs: Any, candidates: np.ndarray) -> np.ndarray:
+        """``[n]`` log-densities of the candidates under the mixture."""
+        parts = [np.log(w) + np.asarray(m.log_prob(obs, candidates), np.float64)
+                 for w, m in zip(self.weights, self.modes, strict=True) if w > 0]
+        stacked = np.stack(parts)
+        top = stacked.max(axis=0)
+        return top + np.log(np.exp(stacked - top).sum(axis=0))

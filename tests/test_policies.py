@@ -70,3 +70,54 @@ def test_bad_policy_arguments(make, message):
 def test_non_callable_controller():
     with pytest.raises(TypeError, match="expected a callable obs -> action or a torch module, got int"):
         sva_gym.GaussianPolicy(3)
+
+
+def _two_modes(seed=None):
+    zero = sva_gym.GaussianPolicy(lambda o: np.zeros(2), sigma=0.5)
+    four = sva_gym.GaussianPolicy(lambda o: np.full(2, 4.0), sigma=0.5)
+    return sva_gym.MixturePolicy([zero, four], weights=[0.25, 0.75], seed=seed)
+
+
+def test_mixture_draws_each_mode_with_its_weight():
+    pi = _two_modes(seed=0)
+    s = pi.sample(None, 4000)
+    assert s.shape == (4000, 2)
+    from_four = s[:, 0] > 2.0  # the modes are 8 standard deviations apart
+    assert abs(from_four.mean() - 0.75) < 0.03
+    np.testing.assert_allclose(s[from_four].mean(axis=0), [4.0, 4.0], atol=0.05)
+    np.testing.assert_allclose(s[~from_four].mean(axis=0), [0.0, 0.0], atol=0.05)
+
+
+def test_mixture_log_prob_is_the_weighted_density():
+    pi = _two_modes()
+    x = np.array([[0.0, 0.0], [4.0, 4.0], [2.0, 2.0]])
+
+    def normal(v, m):
+        return math.exp(-0.5 * ((v - m) / 0.5) ** 2) / (0.5 * math.sqrt(2 * math.pi))
+
+    want = [math.log(0.25 * normal(a, 0) * normal(b, 0) + 0.75 * normal(a, 4) * normal(b, 4)) for a, b in x]
+    np.testing.assert_allclose(pi.log_prob(None, x), want, rtol=1e-12)
+
+
+def test_mixture_seed_reproduces_mode_choice_and_noise():
+    a, b = _two_modes(seed=3), _two_modes(seed=8)
+    b.seed(3)
+    np.testing.assert_array_equal(a.sample(None, 16), b.sample(None, 16))
+    chunks = sva_gym.MixturePolicy(
+        [sva_gym.GaussianPolicy(lambda o: np.zeros(1), chunk=3, noise="chunk", sigma=1.0)], [1.0], seed=0)
+    assert chunks.sample(None, 5).shape == (5, 3, 1)
+
+
+@pytest.mark.parametrize(
+    "modes, weights, error, message",
+    [
+        ([], [], ValueError, "MixturePolicy needs at least one mode"),
+        ([None], [1.0], TypeError, r"mode 0 \(NoneType\) has no sample\(obs, n\) method"),
+        (["g", "g"], [1.0], ValueError, r"weights must have one entry per mode \(2\), got shape \(1,\)"),
+        (["g", "g"], [0.7, 0.7], ValueError, r"weights must be non-negative and sum to 1, got \[0.7, 0.7\]"),
+    ],
+)
+def test_mixture_rejects_bad_modes_and_weights(modes, weights, error, message):
+    g = sva_gym.GaussianPolicy(lambda o: np.zeros(1))
+    with pytest.raises(error, match=message):
+        sva_gym.MixturePolicy([g if m == "g" else m for m in modes], weights)

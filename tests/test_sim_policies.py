@@ -35,6 +35,30 @@ def test_metaworld_expert_without_noise_solves_reach():
     assert ep.success
 
 
+def test_bimodal_metaworld_expert_offsets_its_wrong_mode():
+    pytest.importorskip("metaworld")
+    from sva_gym.adapters.experts import metaworld_expert
+    from sva_gym.adapters.metaworld import make_metaworld
+
+    from sva_gym import MixturePolicy
+
+    env = make_metaworld("push-v3")
+    obs, _ = env.reset(seed=0)
+    clean = metaworld_expert("push-v3", sigma=0.0, seed=0).sample(obs, 1)[0]
+    pi = metaworld_expert("push-v3", sigma=0.0, seed=0, bias=0.3, bias_weight=0.5)
+    assert isinstance(pi, MixturePolicy)
+    cand = pi.sample(obs, 64)
+    wrong = np.clip(clean + np.array([0.3, 0.3, 0.0, 0.0]), -1, 1)
+    is_clean = (cand == clean).all(axis=1)
+    is_wrong = np.isclose(cand, wrong).all(axis=1)
+    assert (is_clean | is_wrong).all() and 0 < is_wrong.sum() < 64
+    # bias_weight 1: only the mis-calibrated mode
+    only = metaworld_expert("push-v3", sigma=0.0, seed=0, bias=0.3, bias_weight=1.0).sample(obs, 3)
+    np.testing.assert_allclose(only, np.stack([wrong] * 3))
+    with pytest.raises(ValueError, match=r"bias_weight must be in \[0, 1\], got 1.5"):
+        metaworld_expert("push-v3", bias_weight=1.5)
+
+
 def test_metaworld_expert_rejects_unknown_task():
     pytest.importorskip("metaworld")
     from sva_gym.adapters.experts import metaworld_expert
