@@ -2,15 +2,16 @@
 
 Their whole state is plain Python data on the env: ``state``, CartPole's
 ``steps_beyond_terminated``, Pendulum's ``last_u`` and so on. The general
-attribute capture takes all of it, renderer objects excluded; the RNG and the
-wrapper stack are handled by :func:`sva_gym.snapshot`.
+attribute capture (:class:`sva_gym.snapshot.AttributeSnapshot`, the planned fast
+path of ``capture_attributes``) takes all of it, renderer objects excluded; the
+RNG and the wrapper stack are handled by :func:`sva_gym.snapshot`.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from sva_gym.snapshot import capture_attributes, restore_attributes
+from sva_gym.snapshot import AttributeSnapshot
 
 _CLASSES = frozenset(
     {"CartPoleEnv", "AcrobotEnv", "MountainCarEnv", "Continuous_MountainCarEnv", "PendulumEnv"}
@@ -27,11 +28,11 @@ class ClassicControlAdapter:
     def matches(self, env: Any) -> bool:
         return type(env).__name__ in _CLASSES
 
-    def get_state(self, env: Any) -> dict[str, Any]:
-        return capture_attributes(env, _SKIP)
+    def get_state(self, env: Any) -> AttributeSnapshot:
+        return AttributeSnapshot.take(env, _SKIP)
 
-    def set_state(self, env: Any, state: dict[str, Any]) -> None:
-        restore_attributes(env, state)
+    def set_state(self, env: Any, state: AttributeSnapshot) -> None:
+        state.put(env)
 
 
 ADAPTER = ClassicControlAdapter()

@@ -1,0 +1,219 @@
+"""AttributeSnapshot captures and restores exactly what capture_attributes / restore_attributes do."""
+
+import collections
+import copy
+import enum
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import sva_gym
+from sva_gym.snapshot import AttributeSnapshot, _layers, capture_attributes, restore_attributes
+
+
+class Mode(enum.IntEnum):
+    A = 1
+    B = 2
+
+
+Point = collections.namedtuple("Point", "x y")
+
+
+class Thing:
+    """An object with one attribute of every kind the capture distinguishes."""
+
+    def __init__(self):
+        self.n, self.x, self.none, self.name, self.flag = 3, 0.5, None, "t", True
+        self.np_scalar, self.mode = np.float32(1.5), Mode.A
+        self.arr, self.objects = np.arange(4.0), np.array([object()], dtype=object)
+        self.floats, self.nested = [1.0, 2.0], {"a": [1, 2], "b": (np.zeros(2), 3)}
+        self.flat, self.empty = {"k": 1, 2: "v"}, {}
+        self.with_obj, self.point = [1, object()], Point(1, 2)
+        self.window = collections.deque([1, 2], maxlen=3)
+        self.rng = np.random.default_rng(7)
+        self.handle = object()
+        self.skipped = [9]
+
+
+def _mutate(t):
+    t.n += 1
+    t.x = np.float64(2.0)  # a value changing type
+    t.none = np.ones(3)  # None becomes an array
+    t.arr[:] = -1
+    t.floats.append(3.0)
+    t.nested["a"].append(3)
+    t.nested["b"][0][:] = 5
+    t.flat["k"] = 2
+    t.empty["new"] = 1
+    t.window.append(3)
+    t.rng.random(3)
+    t.mode = Mode.B
+    t.added = 1  # neither path removes attributes added after the snapshot
+
+
+def _same(a, b):
+    """Equal attribute by attribute, arrays by value and dtype, generators by state."""
+    va, vb = vars(a), vars(b)
+    assert list(va) == list(vb)
+    for k in va:
+        x, y = va[k], vb[k]
+        assert type(x) is type(y), k
+        if isinstance(x, np.ndarray):
+            if x.dtype != object:
+                np.testing.assert_array_equal(x, y, strict=True)
+        elif isinstance(x, np.random.Generator):
+            assert x.bit_generator.state == y.bit_generator.state, k
+        elif k in ("nested",):
+            assert x["a"] == y["a"] and x["b"][1] == y["b"][1]
+            np.testing.assert_array_equal(x["b"][0], y["b"][0], strict=True)
+        elif k in ("with_obj", "objects", "handle", "point"):
+            continue  # objects are not captured: each twin keeps its own
+        else:
+            assert x == y, k
+
+
+def test_take_captures_the_same_attributes_as_capture_attributes():
+    t = Thing()
+    old = capture_attributes(t, ("skipped",))
+    new = AttributeSnapshot.take(t, ("skipped",)).as_dict()
+    assert list(new) == list(old)
+    assert "objects" not in new and "with_obj" not in new and "point" not in new and "handle" not in new
+    assert new["arr"] is not t.arr and new["floats"] is not t.floats and new["flat"] is not t.flat
+    assert new["n"] is t.n and new["mode"] is t.mode
+
+
+@pytest.mark.parametrize("takes", [1, 3])  # the first take makes the plan; later ones use it
+def test_put_has_the_effect_of_restore_attributes(takes):
+    t, twin = Thing(), Thing()
+    for _ in range(takes):
+        saved = AttributeSnapshot.take(t, ("skipped",))
+    old = capture_attributes(twin, ("skipped",))
+    live_arr = t.arr
+    for obj in (t, twin):
+        _mutate(obj)
+    saved.put(t)
+    restore_attributes(twin, old)
+    _same(t, twin)
+    assert t.arr is live_arr  # arrays of unchanged shape are written in place
+    assert t.n == 3 and t.floats == [1.0, 2.0] and t.window == collections.deque([1, 2], maxlen=3)
+    # restoring twice gives fresh copies each time: the snapshot is never handed out
+    t.floats.append(4.0)
+    saved.put(t)
+    assert t.floats == [1.0, 2.0]
+
+
+def test_a_changed_layout_takes_a_new_plan():
+    t = Thing()
+    first = AttributeSnapshot.take(t)
+    t.extra = np.arange(2)  # an attribute added
+    second = AttributeSnapshot.take(t)
+    assert "extra" in second.as_dict() and "extra" not in first.as_dict()
+    assert second._plan is not first._plan
+    t.n = [1, 2]  # an int becomes a list: copied, not shared
+    third = AttributeSnapshot.take(t)
+    assert third.as_dict()["n"] == [1, 2] and third.as_dict()["n"] is not t.n
+    del t.extra
+    t.other = 0  # the same number of attributes, another name
+    fourth = AttributeSnapshot.take(t)
+    assert "other" in fourth.as_dict() and "extra" not in fourth.as_dict()
+    t.extra = 5
+    first.put(t)
+    assert t.n == 3 and t.extra == 5  # like restore_attributes: later attributes are left alone
+
+
+def test_a_container_that_holds_an_object_later_is_not_captured():
+    t = Thing()
+    AttributeSnapshot.take(t)
+    t.floats = [1.0, object()]
+    saved = AttributeSnapshot.take(t)
+    assert "floats" not in saved.as_dict() and "floats" not in capture_attributes(t)
+    t.floats = "kept"
+    saved.put(t)
+    assert t.floats == "kept"
+
+
+def test_a_shape_change_writes_a_fresh_array():
+    t = Thing()
+    saved = AttributeSnapshot.take(t)
+    t.arr = np.zeros(7)
+    saved.put(t)
+    np.testing.assert_array_equal(t.arr, np.arange(4.0), strict=True)
+    t.arr[0] = 9
+    saved.put(t)
+    assert t.arr[0] == 0.0
+
+
+class Guarded:
+    """A class whose own __setattr__ must run on restore: the general path."""
+
+    def __init__(self):
+        object.__setattr__(self, "writes", [])
+        self.a = 1
+
+    def __setattr__(self, k, v):
+        self.writes.append(k)
+        object.__setattr__(self, k, v)
+
+
+class WithProperty:
+    def __init__(self):
+        self.__dict__["value"] = 1
+
+    @property
+    def value(self):
+        return self.__dict__["value"]
+
+    @value.setter
+    def value(self, v):
+        self.__dict__["value"] = v * 10
+
+
+@pytest.mark.parametrize("cls", [Guarded, WithProperty])
+def test_classes_that_intercept_setattr_take_the_general_path(cls):
+    obj = cls()
+    twin = cls()
+    saved = AttributeSnapshot.take(obj)
+    AttributeSnapshot.take(obj)
+    assert saved._plan is None
+    old = capture_attributes(twin)
+    restore_attributes(twin, old)
+    saved.put(obj)
+    assert vars(obj).keys() == vars(twin).keys()
+    assert all(vars(obj)[k] == vars(twin)[k] for k in vars(obj))
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1", "Acrobot-v1", "MountainCar-v0",
+                                    "MountainCarContinuous-v0"])
+def test_classic_envs_restore_bit_exactly_through_the_plans(env_id):
+    env = gym.make(env_id)
+    report = sva_gym.check_restore(env, warmup=20, horizon=30)
+    assert report.ok, str(report)
+    snap = sva_gym.snapshot(env)
+    assert snap.state._plan is not None and all(w._plan is not None for w in snap.wrappers)
+
+
+def test_the_restored_stack_equals_a_deep_copy_taken_at_the_snapshot():
+    env = gym.make("CartPole-v1")
+    env.reset(seed=1)
+    for a in (0, 1, 1):
+        env.step(a)
+    env.action_space.seed(0)
+    snap = sva_gym.snapshot(env)
+    skip = ("env", "_np_random", "_np_random_seed")  # the RNG is compared below; the seed is reset()'s
+    want = [copy.deepcopy({k: v for k, v in vars(x).items() if k not in skip}) for x in _layers(env)]
+    rng = env.unwrapped.np_random.bit_generator.state
+    for _ in range(30):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset(seed=2)
+    sva_gym.restore(env, snap)
+    got = [{k: v for k, v in vars(x).items() if k not in skip} for x in _layers(env)]
+    for w, g in zip(want, got, strict=True):
+        assert list(w) == list(g)
+        for k in w:
+            if isinstance(w[k], np.ndarray):
+                np.testing.assert_array_equal(w[k], g[k], strict=True)
+            elif k not in ("action_space", "observation_space", "spec"):
+                assert w[k] == g[k] and type(w[k]) is type(g[k]), k
+    assert env.unwrapped.np_random.bit_generator.state == rng
