@@ -216,6 +216,12 @@ def run_mcts(
     new node (``propose``: one policy call), evaluates it (``evaluate``: a
     rollout) unless it is terminal, and backs the return up the path.
     A simulation whose branch fails (:class:`BranchFailed`) backs nothing up.
+
+    Selection and backup compute exactly what :func:`select_child` and
+    :func:`backup` compute, on plain Python lists that mirror the tree's edge
+    arrays during the search (numpy costs more than the arithmetic on a handful
+    of edges); the visits and Q-values are written back into the arrays when the
+    search ends, also when a callback raises.
     """
     if num_simulations < 1:
         raise ValueError(f"num_simulations must be >= 1, got {num_simulations}")
@@ -224,48 +230,116 @@ def run_mcts(
         raise ValueError("the tree has no root; add one with tree.add_node(state, obs)")
     if not tree.is_expanded(root):
         tree.expand(root, *callbacks.propose(tree.states[root], tree.observations[root]))
-    children, terminal = tree.children, tree.terminal
-    for _ in range(num_simulations):
-        node, path = root, []
-        value: float | None = None
-        while True:
-            a = select_child(tree, node, c_puct, normalize_q)
-            if a < 0:  # every edge below ``node`` failed: so has the edge into it
-                if path:
-                    tree.mark_failed(*path[-1], "every candidate below failed")
-                break
-            path.append((node, a))
-            if tree.children is not children:  # the arrays grew
-                children, terminal = tree.children, tree.terminal
-            child = int(children[node, a])
-            if child == Tree.UNVISITED:
-                cand = tree.candidates[node][a]
-                try:
-                    t = callbacks.transition(tree.states[node], cand)
-                except BranchFailed as exc:
-                    tree.mark_failed(node, a, exc.reason)
-                    break
-                child = tree.add_node(t.state, t.obs, node, a)
-                tree.reward[node, a] = t.reward
-                tree.discount[node, a] = t.discount
-                tree.terminal[node, a] = t.terminal
-                if t.terminal:
-                    value = 0.0
+    m = tree.num_nodes
+    # per node: the edges' visits, Q, prior, reward, discount, terminal, failed flags, child index
+    visits, q = tree.visits[:m].tolist(), tree.q[:m].tolist()
+    prior, reward = tree.prior[:m].tolist(), tree.reward[:m].tolist()
+    discount, terminal = tree.discount[:m].tolist(), tree.terminal[:m].tolist()
+    failed, children = tree.failed[:m].tolist(), tree.children[:m].tolist()
+    num_actions, value = tree.num_actions[:m].tolist(), tree.value[:m].tolist()
+    total = [sum(row[:n]) for row, n in zip(visits, num_actions, strict=True)]  # n(s) per node
+    failures = tree.failures
+    sqrt, isfinite, inf = math.sqrt, math.isfinite, math.inf
+    unvisited = Tree.UNVISITED
+    zeros_i, zeros_f, no_flags = [0] * tree.max_children, [0.0] * tree.max_children, [False] * tree.max_children
+    lo, hi = tree.q_min, tree.q_max
+    try:
+        for _ in range(num_simulations):
+            node, path = root, []
+            leaf: float | None = None
+            while True:
+                # -- select: select_child(tree, node, c_puct, normalize_q), inlined
+                n = num_actions[node]
+                vis, qs, ps = visits[node], q[node], prior[node]
+                tot = total[node]
+                if tot > 0:
+                    fill = _np_sum([qs[i] * vis[i] for i in range(n) if vis[i] > 0]) / tot
                 else:
-                    tree.expand(child, *callbacks.propose(t.state, t.obs))
+                    v = value[node]
+                    fill = v if isfinite(v) else 0.0
+                scale = normalize_q and hi > lo
+                sq = sqrt(max(tot, 1))
+                dead = failed[node] if failures else None
+                best, a = -inf, -1
+                for i in range(n):
+                    if dead is not None and dead[i]:
+                        continue
+                    va = vis[i]
+                    qa = qs[i] if va > 0 else fill
+                    if scale:
+                        qa = (qa - lo) / (hi - lo)
+                    score = qa + c_puct * ps[i] * sq / (1.0 + va)
+                    if score > best or a < 0:
+                        best, a = score, i
+                if a < 0:  # every edge below ``node`` failed: so has the edge into it
+                    if path:
+                        pn, pa = path[-1]
+                        tree.mark_failed(pn, pa, "every candidate below failed")
+                        failed[pn][pa] = True
+                    break
+                path.append((node, a))
+                child = children[node][a]
+                if child == unvisited:
                     try:
-                        value = float(callbacks.evaluate(t.state, t.obs))
+                        t = callbacks.transition(tree.states[node], tree.candidates[node][a])
                     except BranchFailed as exc:
-                        tree.failures.append((child, -1, f"rollout: {exc.reason}"))
+                        tree.mark_failed(node, a, exc.reason)
+                        failed[node][a] = True
                         break
-                    tree.value[child] = value
+                    child = tree.add_node(t.state, t.obs, node, a)
+                    tree.reward[node, a] = t.reward
+                    tree.discount[node, a] = t.discount
+                    tree.terminal[node, a] = t.terminal
+                    children[node][a] = child
+                    reward[node][a] = tree.reward.item(node, a)
+                    discount[node][a] = tree.discount.item(node, a)
+                    terminal[node][a] = tree.terminal.item(node, a)
+                    for rows, fill_row in ((visits, zeros_i), (q, zeros_f), (prior, zeros_f),
+                                           (reward, zeros_f), (failed, no_flags)):
+                        rows.append(fill_row.copy())
+                    discount.append([1.0] * tree.max_children)
+                    terminal.append(no_flags.copy())
+                    children.append([unvisited] * tree.max_children)
+                    num_actions.append(0)
+                    value.append(math.nan)
+                    total.append(0)
+                    if t.terminal:
+                        leaf = 0.0
+                    else:
+                        tree.expand(child, *callbacks.propose(t.state, t.obs))
+                        num_actions[child] = int(tree.num_actions[child])
+                        prior[child] = tree.prior[child].tolist()
+                        try:
+                            leaf = float(callbacks.evaluate(t.state, t.obs))
+                        except BranchFailed as exc:
+                            failures.append((child, -1, f"rollout: {exc.reason}"))
+                            break
+                        tree.value[child] = leaf
+                        value[child] = tree.value.item(child)
+                    break
+                if terminal[node][a]:
+                    leaf = 0.0
+                    break
+                node = child
+            if leaf is not None:
+                # -- backup(tree, path, leaf), inlined
+                g = leaf
+                for pn, pa in reversed(path):
+                    g = reward[pn][pa] + discount[pn][pa] * g
+                    row = visits[pn]
+                    k = row[pa] + 1
+                    row[pa] = k
+                    total[pn] += 1
+                    qrow = q[pn]
+                    qa = qrow[pa]
+                    qa += (g - qa) / k
+                    qrow[pa] = qa
+                    lo, hi = min(lo, qa), max(hi, qa)
+            elif all(failed[root][: num_actions[root]]):
                 break
-            if terminal[node, a]:
-                value = 0.0
-                break
-            node = child
-        if value is not None:
-            backup(tree, path, value)
-        elif tree.failed[root, : tree.num_actions[root]].all():
-            break
+    finally:
+        k = len(visits)  # every node added so far has its rows
+        tree.visits[:k] = visits
+        tree.q[:k] = q
+        tree.q_min, tree.q_max = lo, hi
     return tree
