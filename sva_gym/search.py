@@ -233,7 +233,8 @@ def run_mcts(
     m = tree.num_nodes
     # per node: the edges' visits, Q, prior, reward, discount, terminal, failed flags, child index
     visits, q = tree.visits[:m].tolist(), tree.q[:m].tolist()
-    prior, reward = tree.prior[:m].tolist(), tree.reward[:m].tolist()
+    c_prior = [[c_puct * p for p in row] for row in tree.prior[:m].tolist()]  # c_puct * P(s,a)
+    reward = tree.reward[:m].tolist()
     discount, terminal = tree.discount[:m].tolist(), tree.terminal[:m].tolist()
     failed, children = tree.failed[:m].tolist(), tree.children[:m].tolist()
     num_actions, value = tree.num_actions[:m].tolist(), tree.value[:m].tolist()
@@ -247,17 +248,24 @@ def run_mcts(
         for _ in range(num_simulations):
             node, path = root, []
             leaf: float | None = None
+            scale, span = normalize_q and hi > lo, hi - lo  # the bounds change only in the backup
             while True:
                 # -- select: select_child(tree, node, c_puct, normalize_q), inlined
                 n = num_actions[node]
-                vis, qs, ps = visits[node], q[node], prior[node]
+                vis, qs, cps = visits[node], q[node], c_prior[node]
                 tot = total[node]
                 if tot > 0:
-                    fill = _np_sum([qs[i] * vis[i] for i in range(n) if vis[i] > 0]) / tot
+                    if n < 8:  # _np_sum of fewer than 8 numbers: a plain running sum from 0.0
+                        fill = 0.0
+                        for i in range(n):
+                            if vis[i] > 0:
+                                fill += qs[i] * vis[i]
+                        fill /= tot
+                    else:
+                        fill = _np_sum([qs[i] * vis[i] for i in range(n) if vis[i] > 0]) / tot
                 else:
                     v = value[node]
                     fill = v if isfinite(v) else 0.0
-                scale = normalize_q and hi > lo
                 sq = sqrt(max(tot, 1))
                 dead = failed[node] if failures else None
                 best, a = -inf, -1
@@ -267,8 +275,8 @@ def run_mcts(
                     va = vis[i]
                     qa = qs[i] if va > 0 else fill
                     if scale:
-                        qa = (qa - lo) / (hi - lo)
-                    score = qa + c_puct * ps[i] * sq / (1.0 + va)
+                        qa = (qa - lo) / span
+                    score = qa + cps[i] * sq / (1.0 + va)  # (c_puct * P) * sqrt(n(s)) / (1 + n(s,a))
                     if score > best or a < 0:
                         best, a = score, i
                 if a < 0:  # every edge below ``node`` failed: so has the edge into it
@@ -294,7 +302,7 @@ def run_mcts(
                     reward[node][a] = tree.reward.item(node, a)
                     discount[node][a] = tree.discount.item(node, a)
                     terminal[node][a] = tree.terminal.item(node, a)
-                    for rows, fill_row in ((visits, zeros_i), (q, zeros_f), (prior, zeros_f),
+                    for rows, fill_row in ((visits, zeros_i), (q, zeros_f), (c_prior, zeros_f),
                                            (reward, zeros_f), (failed, no_flags)):
                         rows.append(fill_row.copy())
                     discount.append([1.0] * tree.max_children)
@@ -308,7 +316,7 @@ def run_mcts(
                     else:
                         tree.expand(child, *callbacks.propose(t.state, t.obs))
                         num_actions[child] = int(tree.num_actions[child])
-                        prior[child] = tree.prior[child].tolist()
+                        c_prior[child] = [c_puct * p for p in tree.prior[child].tolist()]
                         try:
                             leaf = float(callbacks.evaluate(t.state, t.obs))
                         except BranchFailed as exc:

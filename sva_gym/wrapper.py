@@ -23,6 +23,7 @@ from sva_gym.protocols import check_policy
 from sva_gym.rollout import (
     Episode,
     SuccessFn,
+    _success_in,
     as_candidates,
     candidate_layout,
     execute,
@@ -185,19 +186,51 @@ class _EnvCallbacks:
 
     def transition(self, state: Snapshot, candidate: np.ndarray) -> Transition:
         self._goto(state)
-        ex = self._execute(candidate)
-        if self.guard and not finite_obs(ex.obs):
+        w = self.w
+        if self.probe is None and _ndim(candidate) == len(w.action_shape):  # one action: step it here
+            obs, r, terminated, truncated, info = self._step(candidate)
+            reward, steps, done, success = 0.0 + r, 1, bool(terminated) or bool(truncated), _success_in(info)
+        else:
+            ex = self._execute(candidate)
+            obs, reward, steps, done, success = ex.obs, ex.reward, ex.steps, ex.done, ex.success
+        if self.guard and not finite_obs(obs):
             reason = "env returned a non-finite observation (NaN or inf)"
-            self.w.stats.add_failure(reason)
+            w.stats.add_failure(reason)
             raise BranchFailed(reason)
         t0 = time.perf_counter()
-        snap = snapshot(self.w.env, _adapter=self.w._adapter)
-        self.w.stats.snapshot_seconds += time.perf_counter() - t0
+        snap = snapshot(w.env, _adapter=w._adapter)
+        w.stats.snapshot_seconds += time.perf_counter() - t0
         self.at = snap
-        return Transition(
-            snap, ex.obs, ex.reward, self.w.gamma**ex.steps, ex.done, ex.steps,
-            {"success": ex.success},
-        )
+        return Transition(snap, obs, reward, w.gamma**steps, done, steps, {"success": success})
+
+    def _step(self, action: Any) -> tuple[Any, float, Any, Any, dict[str, Any]]:
+        """One unprobed ``env.step`` with :func:`~sva_gym.rollout.execute`'s checks and the stats.
+
+        Returns ``env.step``'s output with the reward as a finite float.
+        """
+        w = self.w
+        st, clock = w.stats, time.perf_counter
+        t0 = clock()
+        try:
+            obs, r, terminated, truncated, info = w.env.step(action)
+        except Exception as exc:
+            st.step_seconds += clock() - t0
+            st.env_steps += 1
+            if not self.guard:
+                raise
+            reason = str(step_raised(exc, 0))
+            st.add_failure(reason)
+            raise BranchFailed(reason) from exc
+        st.step_seconds += clock() - t0
+        st.env_steps += 1
+        r = float(r)
+        if not math.isfinite(r):
+            err = nonfinite_reward(r, 0)
+            if not self.guard:
+                raise err
+            st.add_failure(str(err))
+            raise BranchFailed(str(err)) from err
+        return obs, r, terminated, truncated, info
 
     def evaluate(self, state: Snapshot, obs: Any) -> float:
         self._goto(state)
@@ -230,6 +263,8 @@ class _EnvCallbacks:
         w = self.w
         st, policy, env, shape, gamma = w.stats, w.policy, w.env, w.action_shape, w.gamma
         nd, guard, clock = len(shape), self.guard, time.perf_counter
+        one = (1, *shape)
+        ndarray, isfinite, add_reduce = np.ndarray, math.isfinite, np.add.reduce
         g, disc = 0.0, 1.0
         pol_t = step_t = 0.0
         calls = steps = 0
@@ -243,12 +278,18 @@ class _EnvCallbacks:
                     raise _policy_error(exc, obs, 1) from exc
                 pol_t += clock() - t0
                 calls += 1
-                try:
-                    cand = as_candidates(raw, 1, shape)[0]
-                except PolicyError as exc:
-                    exc.obs = obs
-                    raise
-                if (cand.ndim if type(cand) is np.ndarray else np.ndim(cand)) != nd:  # a chunk
+                # as_candidates(raw, 1, shape)[0]; its fast-path test, inlined
+                if type(raw) is ndarray and raw.shape == one and (
+                    raw.dtype.kind in "iub" or (raw.dtype.kind == "f" and isfinite(add_reduce(raw, None)))
+                ):
+                    cand = raw[0]
+                else:
+                    try:
+                        cand = as_candidates(raw, 1, shape)[0]
+                    except PolicyError as exc:
+                        exc.obs = obs
+                        raise
+                if _ndim(cand) != nd:  # a chunk
                     ex = self._execute(cand)
                     g += disc * ex.reward
                     disc *= gamma**ex.steps
@@ -286,6 +327,11 @@ class _EnvCallbacks:
             st.step_seconds += step_t
             st.env_steps += steps
         return g, obs
+
+
+def _ndim(x: Any) -> int:
+    """``np.ndim(x)``, without the call for arrays and numpy scalars."""
+    return x.ndim if type(x) is np.ndarray or isinstance(x, np.generic) else np.ndim(x)
 
 
 def _policy_error(exc: Exception, obs: Any, n: int) -> PolicyError:
@@ -478,12 +524,13 @@ class SearchWrapper(gym.Wrapper):
         finally:
             self.stats.policy_seconds += time.perf_counter() - t0
         lp = np.asarray(lp, np.float64).reshape(-1)
-        if lp.shape != (len(uniq),) or not np.isfinite(lp).all():
+        values = lp.tolist()
+        if lp.shape != (len(uniq),) or not all(map(math.isfinite, values)):
             raise PolicyError(
                 f"policy.log_prob(obs, candidates) must return {len(uniq)} finite numbers, "
                 f"got shape {lp.shape}"
             )
-        p = np.exp(lp - lp.max())
+        p = np.exp(lp - max(values))  # max of finite floats: lp.max(), up to the sign of a zero
         return p / p.sum()
 
     def search(self) -> SearchResult:
