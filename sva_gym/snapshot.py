@@ -376,13 +376,15 @@ class _AttributePlan:
     ``_writes_through_dict`` has shown to be the same as ``setattr``.
     """
 
-    __slots__ = ("keys", "nkeys", "get", "types", "share", "share_keys", "share_get", "mutable")
+    __slots__ = ("keys", "nkeys", "get", "get_excluded", "types", "share", "share_keys", "share_get", "mutable")
 
     def __init__(self, d: Mapping[str, Any], exclude: frozenset[str]):
         keys = tuple(k for k in d if k not in exclude)
-        # the excluded names are read too: the same number of names, all present, is the same set
         self.keys, self.nkeys = keys, len(d)
-        self.get = _getter(keys + tuple(k for k in d if k in exclude))
+        self.get = _getter(keys)
+        # the excluded names present are looked up too: the same number of names, all present, is the same set
+        excluded = tuple(k for k in d if k in exclude)
+        self.get_excluded = _getter(excluded) if excluded else None
         self.types = tuple(map(type, self.get(d)))
         share, mutable = [], []
         for i, k in enumerate(keys):
@@ -413,11 +415,13 @@ class _AttributePlan:
             return None
         try:
             values = self.get(d)
+            if self.get_excluded is not None:
+                self.get_excluded(d)
         except KeyError:
             return None
         if tuple(map(type, values)) != self.types:
             return None
-        out = list(values[: len(self.keys)])
+        out = list(values)
         for i, _, _, copy_fn in self.mutable:
             out[i] = copy_fn(out[i])
         return out
@@ -554,13 +558,18 @@ def snapshot(env: gym.Env, *, _adapter: tuple[int, SnapshotAdapter] | None = Non
     depth, adapter = _adapter or find_adapter(env)
     layers = _layers(env)
     covered = layers[depth]
-    wrappers = tuple([AttributeSnapshot.take(w, _WRAPPER_SKIP) for w in layers[:depth]])
+    wrappers = []
+    for w in layers[:depth]:  # AttributeSnapshot.take(w, _WRAPPER_SKIP), its common case inlined
+        plan = _PLANS.get((type(w), _WRAPPER_SKIP))
+        values = plan.capture(w.__dict__) if plan is not None else None
+        wrappers.append(AttributeSnapshot(plan, values) if values is not None
+                        else AttributeSnapshot.take(w, _WRAPPER_SKIP))
     rng = _rng_of(layers[-1])
     return Snapshot(
         adapter=adapter.name,
         depth=depth,
         state=adapter.get_state(covered),
-        wrappers=wrappers,
+        wrappers=tuple(wrappers),
         rng_state=rng.bit_generator.state if rng is not None else None,
     )
 

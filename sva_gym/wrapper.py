@@ -614,8 +614,15 @@ class SearchWrapper(gym.Wrapper):
     def _samples(self, tree: Tree, before: np.ndarray) -> list[Sample]:
         if self.dataset is None:
             return []
-        fresh = tree.visits[: tree.num_nodes].copy()
+        m = tree.num_nodes
+        fresh = tree.visits[:m].copy()
         fresh[: len(before)] -= before
+        edges = np.argwhere(fresh > 0).tolist()
+        if not edges:
+            return []
+        # the edge statistics as Python numbers, read once (the same values float()/int() give)
+        q, visits, prior = tree.q[:m].tolist(), tree.visits[:m].tolist(), tree.prior[:m].tolist()
+        terminal, depth = tree.terminal[:m].tolist(), tree.depth[:m].tolist()
         out = []
         instruction = self.instruction if self.instruction is not None else self._reset_instruction
         k = self.history_len
@@ -629,31 +636,42 @@ class SearchWrapper(gym.Wrapper):
                 tails[node] = (tail(p) + [tree.candidates[p][a]])[-k:]
             return tails[node]
 
+        stacked: dict[tuple[int, tuple[int, ...]], np.ndarray | None] = {}
+
+        def history_of(node: int, shape: tuple[int, ...]) -> np.ndarray | None:
+            # np.stack of the tail when every action has the candidate's shape; a fresh array per sample
+            key = (node, shape)
+            if key in stacked:
+                h = stacked[key]
+                return None if h is None else h.copy()
+            h = tail(node) if k else []
+            stacked[key] = h = np.stack(h) if h and all(x.shape == shape for x in h) else None
+            return h
+
         failed_at: dict[int, int] = {}
         for n, _, _ in tree.failures:
             failed_at[n] = failed_at.get(n, 0) + 1
-        for node, a in np.argwhere(fresh > 0):
-            node, a = int(node), int(a)
-            h = tail(node) if k else []
-            cand = tree.candidates[node][a]
-            history = np.stack(h) if h and all(x.shape == cand.shape for x in h) else None
-            meta = {"root": node == Tree.ROOT_INDEX, "terminal": bool(tree.terminal[node, a])}
+        episode, step, seed, task = self.episode, self._steps, self._seed, self.task
+        observations, candidates = tree.observations, tree.candidates
+        for node, a in edges:
+            cand = np.asarray(candidates[node][a])
+            meta = {"root": node == Tree.ROOT_INDEX, "terminal": terminal[node][a]}
             if node in failed_at:
                 meta["failures"] = failed_at[node]
             out.append(
                 Sample(
-                    obs=np.asarray(tree.observations[node]),
-                    action=np.asarray(cand),
-                    target=float(tree.q[node, a]),
-                    visits=int(tree.visits[node, a]),
-                    prior=float(tree.prior[node, a]),
-                    depth=int(tree.depth[node]),
-                    episode=self.episode,
-                    step=self._steps,
-                    seed=self._seed,
-                    task=self.task,
+                    obs=np.asarray(observations[node]),
+                    action=cand,
+                    target=q[node][a],
+                    visits=visits[node][a],
+                    prior=prior[node][a],
+                    depth=depth[node],
+                    episode=episode,
+                    step=step,
+                    seed=seed,
+                    task=task,
                     instruction=instruction,
-                    history=history,
+                    history=history_of(node, cand.shape),
                     meta=meta,
                 )
             )

@@ -117,6 +117,11 @@ def test_a_changed_layout_takes_a_new_plan():
     t.other = 0  # the same number of attributes, another name
     fourth = AttributeSnapshot.take(t)
     assert "other" in fourth.as_dict() and "extra" not in fourth.as_dict()
+    AttributeSnapshot.take(t, ("skipped",))
+    del t.skipped
+    t.instead = 1  # an excluded attribute gone, a new one in its place: the same count, another set
+    fifth = AttributeSnapshot.take(t, ("skipped",))
+    assert fifth.as_dict()["instead"] == 1
     t.extra = 5
     first.put(t)
     assert t.n == 3 and t.extra == 5  # like restore_attributes: later attributes are left alone
