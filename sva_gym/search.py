@@ -239,6 +239,7 @@ def run_mcts(
     failed, children = tree.failed[:m].tolist(), tree.children[:m].tolist()
     num_actions, value = tree.num_actions[:m].tolist(), tree.value[:m].tolist()
     total = [sum(row[:n]) for row, n in zip(visits, num_actions, strict=True)]  # n(s) per node
+    seen = [sum(v > 0 for v in row[:n]) for row, n in zip(visits, num_actions, strict=True)]  # visited edges
     failures = tree.failures
     sqrt, isfinite, inf = math.sqrt, math.isfinite, math.inf
     unvisited = Tree.UNVISITED
@@ -254,7 +255,11 @@ def run_mcts(
                 n = num_actions[node]
                 vis, qs, cps = visits[node], q[node], c_prior[node]
                 tot = total[node]
-                if tot > 0:
+                if n < 2:  # the argmax of one edge is that edge, unless it failed (no edge: -1)
+                    a = -1 if n == 0 or (failures and failed[node][0]) else 0
+                elif seen[node] == n:  # every edge visited: the fill value for unvisited ones is not needed
+                    fill = 0.0
+                elif tot > 0:
                     if n < 8:  # _np_sum of fewer than 8 numbers: a plain running sum from 0.0
                         fill = 0.0
                         for i in range(n):
@@ -266,19 +271,20 @@ def run_mcts(
                 else:
                     v = value[node]
                     fill = v if isfinite(v) else 0.0
-                sq = sqrt(max(tot, 1))
-                dead = failed[node] if failures else None
-                best, a = -inf, -1
-                for i in range(n):
-                    if dead is not None and dead[i]:
-                        continue
-                    va = vis[i]
-                    qa = qs[i] if va > 0 else fill
-                    if scale:
-                        qa = (qa - lo) / span
-                    score = qa + cps[i] * sq / (1.0 + va)  # (c_puct * P) * sqrt(n(s)) / (1 + n(s,a))
-                    if score > best or a < 0:
-                        best, a = score, i
+                if n > 1:
+                    sq = sqrt(max(tot, 1))
+                    dead = failed[node] if failures else None
+                    best, a = -inf, -1
+                    for i in range(n):
+                        if dead is not None and dead[i]:
+                            continue
+                        va = vis[i]
+                        qa = qs[i] if va > 0 else fill
+                        if scale:
+                            qa = (qa - lo) / span
+                        score = qa + cps[i] * sq / (1.0 + va)  # (c_puct * P) * sqrt(n(s)) / (1 + n(s,a))
+                        if score > best or a < 0:
+                            best, a = score, i
                 if a < 0:  # every edge below ``node`` failed: so has the edge into it
                     if path:
                         pn, pa = path[-1]
@@ -311,6 +317,7 @@ def run_mcts(
                     num_actions.append(0)
                     value.append(math.nan)
                     total.append(0)
+                    seen.append(0)
                     if t.terminal:
                         leaf = 0.0
                     else:
@@ -338,6 +345,8 @@ def run_mcts(
                     k = row[pa] + 1
                     row[pa] = k
                     total[pn] += 1
+                    if k == 1:
+                        seen[pn] += 1
                     qrow = q[pn]
                     qa = qrow[pa]
                     qa += (g - qa) / k

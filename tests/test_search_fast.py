@@ -157,3 +157,18 @@ def test_a_callback_that_raises_leaves_the_backed_up_statistics_in_the_arrays():
         reference_mcts(ref, RandomWorld(3, raise_after=25), num_simulations=100, c_puct=1.0)
     assert_same_tree(fast, ref)
     assert fast.visits[0].sum() > 0 and math.isfinite(fast.q_max)
+
+
+def test_a_child_left_unexpanded_fails_its_edge_like_the_reference():
+    def tree_with_bare_child():
+        tree = _fresh(2)
+        tree.expand(0, np.array([0, 1]), np.array([0.9, 0.1]))
+        tree.add_node((0,), None, 0, 0)  # executed but never expanded (e.g. a hand-built tree)
+        tree.visits[0, 0], tree.q[0, 0], tree.q_min, tree.q_max = 1, 0.5, 0.5, 0.5
+        return tree
+
+    fast, ref = tree_with_bare_child(), tree_with_bare_child()
+    run_mcts(fast, RandomWorld(1, 2, p_fail=0.0, p_terminal=0.0), num_simulations=6, c_puct=1.0)
+    reference_mcts(ref, RandomWorld(1, 2, p_fail=0.0, p_terminal=0.0), num_simulations=6, c_puct=1.0)
+    assert_same_tree(fast, ref)
+    assert (0, 0, "every candidate below failed") in fast.failures
