@@ -300,12 +300,24 @@ class TaskSpec:
     sigma: float
     chunk: int = 5
     noise: str = "step"
+    bias: float = 0.0  # bimodal expert: x/y offset of the mis-calibrated mode
+    bias_weight: float = 0.0  # its probability (0: the plain noisy expert)
 
 
 SUITES: dict[str, tuple[TaskSpec, ...]] = {
-    # one noise offset held for each 5-step chunk (candidates differ systematically);
-    # pass@1 on search seeds 0-5 (2 rollouts each, measured here): 0.50, 0.50, ~0.45, 0.33
+    # a bimodal expert whose most frequent proposal is mis-calibrated: a constant x/y offset
+    # that fails the task on its own (pass@1 0.00-0.08 at bias_weight 1), one noise draw per
+    # 5-step chunk on both modes; pass@1 on search seeds 0-5 (2 rollouts each, measured here):
+    # 0.33, 0.50, 0.50, 0.33
     "metaworld": (
+        TaskSpec("push-v3", 0.2, noise="chunk", bias=0.3, bias_weight=0.6),
+        TaskSpec("pick-place-v3", 0.2, noise="chunk", bias=0.3, bias_weight=0.7),
+        TaskSpec("peg-insert-side-v3", 0.1, noise="chunk", bias=0.45, bias_weight=0.6),
+        TaskSpec("assembly-v3", 0.1, noise="chunk", bias=0.1, bias_weight=0.6),
+    ),
+    # the unimodal noisy expert: one Gaussian offset held for each 5-step chunk;
+    # pass@1 on search seeds 0-5 (2 rollouts each, measured here): 0.50, 0.50, ~0.45, 0.33
+    "metaworld-chunk": (
         TaskSpec("push-v3", 0.3, noise="chunk"),
         TaskSpec("pick-place-v3", 0.6, noise="chunk"),
         TaskSpec("peg-insert-side-v3", 0.45, noise="chunk"),
@@ -329,21 +341,26 @@ _QUICK_V1 = Settings(
     qmodel={"epochs": 30},
 )
 
+# The Q-model of the current profiles: per-state centred candidates (CentredQ), regression
+# plus a within-state ranking loss, trained on every searched episode (no episode held out
+# for early stopping: with 6 search episodes that is a sixth of the data)
+_RANKED_Q = {"epochs": 30, "rank_loss_weight": 1.0, "val_fraction": 0.0}
+
 PROFILES: dict[str, Settings] = {
-    # about 10-15 min on 2 shared cores: 6 search / 4 held-out seeds per task; the Q-model
-    # scores each candidate's offset from the mean of its state's candidates (CentredQ)
-    "quick": replace(_QUICK_V1, q_inputs="centred"),
-    # the first quick profile (raw chunks into the Q-model); with suite metaworld-step it is
-    # the run recorded first in BENCHMARKS.md
+    # about 10 min on 2 shared cores: 6 search / 4 held-out seeds per task
+    "quick": replace(_QUICK_V1, q_inputs="centred", qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0)),
+    # the second quick profile: centred inputs, regression only (suite metaworld-chunk)
+    "quick-v2": replace(_QUICK_V1, q_inputs="centred"),
+    # the first quick profile: raw chunks into the Q-model (suite metaworld-step)
     "quick-v1": _QUICK_V1,
     # hours on 2 cores: 30 search / 20 held-out seeds per task, paper-like search settings
     "full": Settings(
         seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,
         passk_rollouts=16, num_candidates=8, num_simulations=32, rollout_depth=5, n=16,
         oracle_depth=3, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
-        calib_decisions=20,
-        lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.3, 3.0, 30.0), min_visits=2,
-        qmodel={"epochs": 40},
+        calib_decisions=20, q_inputs="centred",
+        lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
+        qmodel={**_RANKED_Q, "epochs": 40},
     ),
 }
 
@@ -359,7 +376,7 @@ def _suite_task(spec: TaskSpec, s: Settings, log_path: str | None) -> dict[str, 
                 f.write(msg + "\n")
 
     policy = metaworld_expert(spec.name, sigma=spec.sigma, chunk=spec.chunk, noise=spec.noise,
-                              seed=0)
+                              seed=0, bias=spec.bias, bias_weight=spec.bias_weight)
 
     def make_env() -> gym.Env:
         # MT1 draws its task list (goal positions) from the global NumPy RNG when it is

@@ -59,6 +59,9 @@ class QModelConfig:
     min_visits: int = 1  # train on edges visited at least this often (1 = every visited edge)
     weight_by_visits: bool = False  # weight each sample's loss by its visit count
     head_loss_weight: float = 1.0
+    # weight of a Bradley-Terry loss on pairs of candidates of one state, ordered by target
+    # (best-of-N only needs the order within a state; 0 = regression only)
+    rank_loss_weight: float = 0.0
     seed: int = 0
     num_threads: int = 1  # torch CPU threads while fitting/predicting; small MLPs run best on 1
 
@@ -265,6 +268,12 @@ class QModel:
         )
         opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         loss_fn = torch.nn.SmoothL1Loss(reduction="none")
+        pairs = None
+        if cfg.rank_loss_weight > 0:
+            from sva_gym.preference import preference_pairs
+
+            found = preference_pairs(train, seed=cfg.seed)
+            pairs = torch.from_numpy(found) if len(found) else None
         best, best_state, stale = math.inf, None, 0
         self.history = []
         from tqdm.auto import tqdm
@@ -284,6 +293,11 @@ class QModel:
                     w = weights[idx] * sw[:, None]
                     per_head = loss_fn(heads, target[:, None].expand_as(heads))
                     loss = loss + cfg.head_loss_weight * (per_head * w).sum() / w.sum().clamp_min(1.0)
+                if pairs is not None:
+                    pick = torch.randint(len(pairs), (len(idx),), generator=gen)
+                    duel = self.net(x[pairs[pick].reshape(-1)]).reshape(len(idx), 2, -1)
+                    rank = torch.nn.functional.softplus(duel[:, 1] - duel[:, 0]).mean()
+                    loss = loss + cfg.rank_loss_weight * rank
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:

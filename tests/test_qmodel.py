@@ -95,3 +95,37 @@ def test_ensemble_has_the_paper_heads():
     assert kinds == ["Dropout", "Linear", "GELU", "Linear"]
     assert heads[0][1].out_features == 512 and heads[0][3].out_features == 1
     assert heads[0][0].p == 0.1
+
+
+def _offset_states(n_states=40, seed=0):
+    """Each state has 4 candidates; the better one always has the larger action, but the state's
+    own value (a large random offset) dominates the targets."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n_states):
+        obs = rng.normal(size=2)
+        base = 100.0 * rng.normal()
+        for a in rng.uniform(-1, 1, size=4):
+            out.append(sva_gym.Sample(obs=obs, action=np.array([a]), target=base + a, episode=i))
+    return sva_gym.ValueDataset(out)
+
+
+def test_rank_loss_orders_the_candidates_of_a_state():
+    from sva_gym.evaluate import pairwise_accuracy
+
+    ds = _offset_states()
+    kw = {"epochs": 60, "progress": False, "val_fraction": 0.0, "bootstrap": False}
+    plain = sva_gym.QModel(**kw).fit(ds)
+    ranked = sva_gym.QModel(rank_loss_weight=1.0, **kw).fit(ds)
+    acc_plain, pairs = pairwise_accuracy(plain, ds)
+    acc_ranked, _ = pairwise_accuracy(ranked, ds)
+    assert pairs == 40 * 6
+    assert acc_ranked >= 0.95 > acc_plain
+
+
+def test_rank_loss_off_is_the_plain_regression():
+    ds = _offset_states(10)
+    a = sva_gym.QModel(epochs=3, progress=False).fit(ds)
+    b = sva_gym.QModel(epochs=3, progress=False, rank_loss_weight=0.0).fit(ds)
+    obs, cands = np.zeros(2), np.linspace(-1, 1, 5)[:, None]
+    np.testing.assert_array_equal(a.predict(obs, cands)[0], b.predict(obs, cands)[0])
