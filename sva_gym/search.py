@@ -271,7 +271,17 @@ def run_mcts(
                 else:
                     v = value[node]
                     fill = v if isfinite(v) else 0.0
-                if n > 1:
+                if n == 2 and not failures:  # the loop below for two live edges, unrolled
+                    sq = sqrt(max(tot, 1))
+                    v0, v1 = vis[0], vis[1]
+                    q0 = qs[0] if v0 > 0 else fill
+                    q1 = qs[1] if v1 > 0 else fill
+                    if scale:
+                        q0, q1 = (q0 - lo) / span, (q1 - lo) / span
+                    s0 = q0 + cps[0] * sq / (1.0 + v0)
+                    s1 = q1 + cps[1] * sq / (1.0 + v1)
+                    a = 1 if s1 > s0 else 0  # the loop keeps edge 0 unless edge 1 scores higher
+                elif n > 1:
                     sq = sqrt(max(tot, 1))
                     dead = failed[node] if failures else None
                     best, a = -inf, -1

@@ -172,3 +172,35 @@ def test_a_child_left_unexpanded_fails_its_edge_like_the_reference():
     reference_mcts(ref, RandomWorld(1, 2, p_fail=0.0, p_terminal=0.0), num_simulations=6, c_puct=1.0)
     assert_same_tree(fast, ref)
     assert (0, 0, "every candidate below failed") in fast.failures
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_two_edge_nodes_without_failures_choose_like_the_reference(seed):
+    # the unrolled two-edge selection, with ties (equal priors) and unnormalised Q
+    world = dict(max_children=2, p_fail=0.0, p_rollout_fail=0.0, p_terminal=0.05)
+    for normalize_q in (True, False):
+        fast, ref = _fresh(2), _fresh(2)
+        run_mcts(fast, RandomWorld(seed, **world), num_simulations=120, c_puct=1.5, normalize_q=normalize_q)
+        reference_mcts(ref, RandomWorld(seed, **world), num_simulations=120, c_puct=1.5, normalize_q=normalize_q)
+        assert_same_tree(fast, ref)
+        assert not fast.failures and (fast.num_actions[: fast.num_nodes] == 2).any()
+
+
+class TiedBandit:
+    """Two arms with equal priors and equal payoffs: every choice is a tie."""
+
+    def propose(self, state, obs):
+        return np.array([0, 1]), np.array([0.5, 0.5])
+
+    def transition(self, state, cand):
+        return Transition((*state, int(cand)), None, 0.0, 1.0, False)
+
+    def evaluate(self, state, obs):
+        return 1.0
+
+
+def test_ties_go_to_the_lowest_index_like_the_reference():
+    fast, ref = _fresh(2), _fresh(2)
+    run_mcts(fast, TiedBandit(), num_simulations=30, c_puct=1.0)
+    reference_mcts(ref, TiedBandit(), num_simulations=30, c_puct=1.0)
+    assert_same_tree(fast, ref)
