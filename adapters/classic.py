@@ -17,7 +17,7 @@ _CLASSES = frozenset(
     {"CartPoleEnv", "AcrobotEnv", "MountainCarEnv", "Continuous_MountainCarEnv", "PendulumEnv"}
 )
 # Rendering handles and the RNG (saved separately by sva_gym.snapshot).
-_SKIP = ("screen", "clock", "surf", "_np_random", "_np_random_seed", "isopen")
+_SKIP = frozenset({"screen", "clock", "surf", "_np_random", "_np_random_seed", "isopen"})
 
 
 class ClassicControlAdapter:

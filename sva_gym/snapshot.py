@@ -565,13 +565,16 @@ def snapshot(env: gym.Env, *, _adapter: tuple[int, SnapshotAdapter] | None = Non
         wrappers.append(AttributeSnapshot(plan, values) if values is not None
                         else AttributeSnapshot.take(w, _WRAPPER_SKIP))
     rng = _rng_of(layers[-1])
-    return Snapshot(
+    # Snapshot(adapter=..., ...) without the frozen __init__'s object.__setattr__ per field: the same object
+    snap = object.__new__(Snapshot)
+    vars(snap).update(
         adapter=adapter.name,
         depth=depth,
         state=adapter.get_state(covered),
         wrappers=tuple(wrappers),
         rng_state=rng.bit_generator.state if rng is not None else None,
     )
+    return snap
 
 
 def restore(

@@ -222,3 +222,17 @@ def test_the_restored_stack_equals_a_deep_copy_taken_at_the_snapshot():
             elif k not in ("action_space", "observation_space", "spec"):
                 assert w[k] == g[k] and type(w[k]) is type(g[k]), k
     assert env.unwrapped.np_random.bit_generator.state == rng
+
+
+def test_a_snapshot_is_the_frozen_dataclass_with_every_field_set():
+    import dataclasses
+
+    env = gym.make("CartPole-v1")
+    env.reset(seed=0)
+    snap = sva_gym.snapshot(env)
+    assert set(vars(snap)) == {f.name for f in dataclasses.fields(sva_gym.Snapshot)}
+    assert (snap.adapter, snap.depth, len(snap.wrappers)) == ("classic", 3, 3)
+    assert snap.rng_state == env.unwrapped.np_random.bit_generator.state
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        snap.depth = 0
+    assert repr(snap) == "Snapshot(adapter='classic', depth=3, wrappers=3)"
