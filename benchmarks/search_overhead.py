@@ -234,12 +234,106 @@ def table_scaling(reps: int, quick: bool) -> str:
     return "\n".join(rows)
 
 
+class _Clock:
+    """Exclusive wall time per wrapped function (time in wrapped callees is not counted twice)."""
+
+    def __init__(self) -> None:
+        self.excl: dict[str, float] = {}
+        self.calls = 0
+        self._stack: list[float] = []
+
+    def wrap(self, owner, name: str, key: str) -> None:
+        fn = getattr(owner, name)
+        clock = time.perf_counter
+
+        def timed(*args, **kwargs):
+            self._stack.append(0.0)
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = clock() - t0
+                inner = self._stack.pop()
+                self.excl[key] = self.excl.get(key, 0.0) + dt - inner
+                if self._stack:
+                    self._stack[-1] += dt
+                self.calls += 1
+
+        setattr(owner, name, timed)
+
+
+def budget_run(sims: int, decisions: int) -> dict[str, float]:
+    """Microseconds per simulation of each part of a CartPole search, by exclusive wall time."""
+    import sva_gym.dataset as dataset_mod
+    import sva_gym.search as search_mod
+    import sva_gym.snapshot as snapshot_mod
+    import sva_gym.tree as tree_mod
+    import sva_gym.wrapper as wrapper_mod
+
+    env, policy = make("cartpole")
+    clock = _Clock()
+    saved = []
+    targets = [
+        (wrapper_mod, "snapshot", "snapshot"), (wrapper_mod, "restore", "restore"),
+        (wrapper_mod, "run_mcts", "tree walk + backup (run_mcts itself)"),
+        (wrapper_mod._EnvCallbacks, "transition", "transition bookkeeping"),
+        (wrapper_mod._EnvCallbacks, "propose", "propose bookkeeping (unique, priors)"),
+        (wrapper_mod._EnvCallbacks, "evaluate", "rollout loop bookkeeping"),
+        (wrapper_mod.SearchWrapper, "_samples", "samples (Sample per edge)"),
+        (dataset_mod.ValueDataset, "extend", "dataset.extend checks"),
+        (tree_mod.Tree, "add_node", "tree add_node + expand"), (tree_mod.Tree, "expand", "tree add_node + expand"),
+        (wrapper_mod.SearchWrapper, "search", "search() itself (root, choice, summary)"),
+    ]
+    for owner, name, key in targets:
+        saved.append((owner, name, getattr(owner, name)))
+        clock.wrap(owner, name, key)
+    try:
+        w = sva_gym.SearchWrapper(env, policy, num_candidates=8, num_simulations=sims,
+                                  rollout_depth=10, dataset=sva_gym.ValueDataset())
+        for obj, name, key in ((w.env, "step", "env steps"), (policy, "sample", "policy calls"),
+                               (policy, "log_prob", "policy calls")):
+            clock.wrap(obj, name, key)  # instance attributes: only this env and policy
+        w.reset(seed=0)
+        w.search_step()
+        clock.excl.clear()
+        clock.calls = 0
+        for _ in range(decisions):
+            _, (_, _, term, trunc, _) = w.search_step()
+            if term or trunc:
+                w.reset(seed=1)
+        n = decisions * sims
+        calls = clock.calls
+    finally:
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+        del search_mod, snapshot_mod
+    out = {k: 1e6 * v / n for k, v in clock.excl.items()}
+    out["(calls timed per simulation)"] = calls / n
+    return out
+
+
+def table_budget(reps: int, quick: bool) -> str:
+    """Where one CartPole simulation's time goes, by part, in microseconds."""
+    sims_list, decisions = (8, 32, 128), {8: 60, 32: 20, 128: 6}
+    runs = {s: [budget_run(s, max(1, decisions[s] // (3 if quick else 1))) for _ in range(reps)] for s in sims_list}
+    keys = list(runs[32][0])
+    rows = [f"_{load()}_", "",
+            "Exclusive wall time per simulation (us), medians; each timed call adds its own ~0.3 us, "
+            "so the parts sum to more than an untimed search.", "",
+            "| part | " + " | ".join(f"{s} sims" for s in sims_list) + " |",
+            "|---|" + "---:|" * len(sims_list)]
+    for k in keys:
+        vals = [med([r.get(k, 0.0) for r in runs[s]]) for s in sims_list]
+        rows.append(f"| {k} | " + " | ".join(f"{v:.1f}" for v in vals) + " |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--quick", action="store_true", help="a third of the budgets")
     p.add_argument("--out", help="also write the tables here")
-    p.add_argument("--only", choices=("search", "snapshot", "scaling"), action="append")
+    p.add_argument("--only", choices=("search", "snapshot", "scaling", "budget"), action="append")
     args = p.parse_args(argv)
     only = set(args.only or ("search", "snapshot", "scaling"))
     parts = [f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
@@ -250,6 +344,8 @@ def main(argv: list[str] | None = None) -> int:
         parts += ["### Snapshot + restore", table_snapshot(args.reps)]
     if "scaling" in only:
         parts += ["### Scaling from 1 to 2 workers", table_scaling(args.reps, args.quick)]
+    if "budget" in only:
+        parts += ["### Per-simulation budget (CartPole)", table_budget(args.reps, args.quick)]
     text = "\n\n".join(parts) + "\n"
     print(text)
     if args.out:

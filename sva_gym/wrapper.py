@@ -278,10 +278,9 @@ class _EnvCallbacks:
                     raise _policy_error(exc, obs, 1) from exc
                 pol_t += clock() - t0
                 calls += 1
-                # as_candidates(raw, 1, shape)[0]; its fast-path test, inlined
-                if type(raw) is ndarray and raw.shape == one and (
-                    raw.dtype.kind in "iub" or (raw.dtype.kind == "f" and isfinite(add_reduce(raw, None)))
-                ):
+                # as_candidates(raw, 1, shape)[0]; its fast-path test, inlined (one action of `shape`)
+                kind = raw.dtype.kind if type(raw) is ndarray and raw.shape == one else ""
+                if kind and (kind in "iub" or (kind == "f" and isfinite(add_reduce(raw, None)))):
                     cand = raw[0]
                 else:
                     try:
@@ -289,14 +288,14 @@ class _EnvCallbacks:
                     except PolicyError as exc:
                         exc.obs = obs
                         raise
-                if _ndim(cand) != nd:  # a chunk
-                    ex = self._execute(cand)
-                    g += disc * ex.reward
-                    disc *= gamma**ex.steps
-                    obs = ex.obs
-                    if ex.done:
-                        break
-                    continue
+                    if _ndim(cand) != nd:  # a chunk
+                        ex = self._execute(cand)
+                        g += disc * ex.reward
+                        disc *= gamma**ex.steps
+                        obs = ex.obs
+                        if ex.done:
+                            break
+                        continue
                 t0 = clock()
                 try:
                     obs, r, terminated, truncated, _ = env.step(cand)
