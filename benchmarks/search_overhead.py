@@ -312,14 +312,29 @@ def budget_run(sims: int, decisions: int) -> dict[str, float]:
     return out
 
 
+def _timer_cost_us() -> float:
+    """What one timed call adds to its caller's exclusive time (us): a timed no-op minus the no-op."""
+
+    class Box:
+        @staticmethod
+        def noop():
+            return None
+
+    plain = _us(Box.noop, 20000, batch=1000)
+    clock = _Clock()
+    clock.wrap(Box, "noop", "noop")
+    return _us(Box.noop, 20000, batch=1000) - plain
+
+
 def table_budget(reps: int, quick: bool) -> str:
     """Where one CartPole simulation's time goes, by part, in microseconds."""
     sims_list, decisions = (8, 32, 128), {8: 60, 32: 20, 128: 6}
     runs = {s: [budget_run(s, max(1, decisions[s] // (3 if quick else 1))) for _ in range(reps)] for s in sims_list}
     keys = list(runs[32][0])
     rows = [f"_{load()}_", "",
-            "Exclusive wall time per simulation (us), medians; each timed call adds its own ~0.3 us, "
-            "so the parts sum to more than an untimed search.", "",
+            "Exclusive wall time per simulation (us), medians. Each timed call adds about "
+            f"{_timer_cost_us():.2f} us (best case) to its caller's row, so the parts sum to more than an "
+            "untimed search; the rollout loop's row holds ~20 timed calls per simulation.", "",
             "| part | " + " | ".join(f"{s} sims" for s in sims_list) + " |",
             "|---|" + "---:|" * len(sims_list)]
     for k in keys:
