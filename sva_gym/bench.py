@@ -348,7 +348,8 @@ _RANKED_Q = {"epochs": 30, "rank_loss_weight": 1.0, "val_fraction": 0.0}
 
 PROFILES: dict[str, Settings] = {
     # about 10 min on 2 shared cores: 6 search / 4 held-out seeds per task
-    "quick": replace(_QUICK_V1, q_inputs="centred", qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0)),
+    "quick": replace(_QUICK_V1, q_inputs="centred", qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
+                     val_seeds=tuple(range(500, 508))),
     # the second quick profile: centred inputs, regression only (suite metaworld-chunk)
     "quick-v2": replace(_QUICK_V1, q_inputs="centred"),
     # the first quick profile: raw chunks into the Q-model (suite metaworld-step)
@@ -463,6 +464,9 @@ def render_report(report: dict[str, Any], out: Path) -> str:
     if "sva" in res.arms and "base" in res.arms:
         gain = res.success_rate("sva") - res.success_rate("base")
         lines += [f"SVA - base (pooled): {gain:+.2f}", ""]
+    if "sva" in res.arms and len(res.arms) > 1:
+        lines += ["SVA against each arm, paired per episode (same task, seed and policy stream):", "",
+                  res.paired_markdown("sva"), ""]
     if all("scale" in t for t in tasks):
         rows = _scale_rows(sum((t["scale"] for t in tasks), []))
         lines += ["### Test-time scaling (SVA, held-out seeds, all tasks pooled)", "",

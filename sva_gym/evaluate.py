@@ -49,7 +49,7 @@ import numpy as np
 
 from sva_gym.act import BestOfNPolicy
 from sva_gym.dataset import DatasetInfo, Sample, ValueDataset
-from sva_gym.metrics import pass_at_k, wilson_interval
+from sva_gym.metrics import paired_difference, pass_at_k, wilson_interval
 from sva_gym.protocols import check_policy
 from sva_gym.rollout import SuccessFn, as_candidates, candidate_layout, execute, success_fn
 from sva_gym.snapshot import restore, snapshot
@@ -477,6 +477,37 @@ class EvalResults:
                 1e3 * sum(r.choose_seconds for r in rs) / dec,
             ))
         return out
+
+    def paired(self, arm: str, other: str, task: str | None = None) -> dict[str, float]:
+        """``arm`` minus ``other`` on the episodes both played (same task, seed and stream).
+
+        Returns the success difference with its 95% paired-bootstrap interval
+        (:func:`~sva_gym.metrics.paired_difference`), the pairs, and the discordant
+        counts: episodes only ``arm`` solved (``wins``) and only ``other`` solved (``losses``).
+        """
+        mine = {(r.task, r.seed, r.repeat): r.success for r in self.select(arm, task)}
+        theirs = {(r.task, r.seed, r.repeat): r.success for r in self.select(other, task)}
+        keys = [k for k in mine if k in theirs]
+        if not keys:
+            raise KeyError(f"arms {arm!r} and {other!r} share no episode (task, seed, stream)")
+        a = [float(mine[k]) for k in keys]
+        b = [float(theirs[k]) for k in keys]
+        diff, low, high = paired_difference(a, b)
+        return {"diff": diff, "low": low, "high": high, "pairs": len(keys),
+                "wins": int(sum(x > y for x, y in zip(a, b, strict=True))),
+                "losses": int(sum(x < y for x, y in zip(a, b, strict=True)))}
+
+    def paired_markdown(self, arm: str = "sva") -> str:
+        """``arm`` minus every other arm, paired per episode, all tasks pooled."""
+        lines = [f"| {arm} minus | difference | 95% paired-bootstrap CI | pairs | only {arm} solved | "
+                 "only the other solved |", "|---|---:|---|---:|---:|---:|"]
+        for other in self.arms:
+            if other == arm:
+                continue
+            d = self.paired(arm, other)
+            lines.append(f"| {other} | {d['diff']:+.2f} | [{d['low']:+.2f}, {d['high']:+.2f}] | "
+                         f"{d['pairs']} | {d['wins']} | {d['losses']} |")
+        return "\n".join(lines)
 
     def verifier_gap(self, oracle: str = "oracle", arm: str = "sva") -> float:
         """Oracle success minus ``arm`` success (all tasks pooled)."""

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["pass_at_k", "pass_at_k_curve", "wilson_interval"]
+__all__ = ["paired_difference", "pass_at_k", "pass_at_k_curve", "wilson_interval"]
 
 
 def pass_at_k(n: int, c: int, k: int) -> float:
@@ -57,3 +58,31 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def paired_difference(a: Sequence[float], b: Sequence[float], *, reps: int = 10_000,
+                      seed: int = 0) -> tuple[float, float, float]:
+    """Mean of ``a - b`` over paired outcomes and its 95% paired-bootstrap interval.
+
+    ``a[i]`` and ``b[i]`` are two arms' outcomes (e.g. success 0/1) on the same
+    episode setting (task, seed, policy stream). Resampling the pairs keeps what
+    the arms share, so the interval is much tighter than two independent ones
+    when the arms agree on most episodes.
+
+    >>> paired_difference([1, 1, 1, 0], [0, 1, 1, 0])[0]
+    0.25
+    >>> paired_difference([1, 0], [1, 0])
+    (0.0, 0.0, 0.0)
+    """
+    xa, xb = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if xa.ndim != 1 or xa.shape != xb.shape:
+        raise ValueError(f"paired outcomes need two 1-d sequences of one length, got {len(xa)} and {len(xb)}")
+    x = xa - xb
+    if len(x) == 0:
+        raise ValueError("paired_difference needs at least one pair")
+    if reps < 1:
+        raise ValueError(f"reps must be >= 1, got {reps}")
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), size=(reps, len(x)))].mean(axis=1)
+    low, high = np.quantile(means, [0.025, 0.975])
+    return float(x.mean()), float(low), float(high)

@@ -372,3 +372,22 @@ def test_bench_profiles_and_q_inputs():
     assert all(t.bias_weight > 0.5 for t in SUITES["metaworld"])  # the majority mode is the wrong one
     assert {t.bias_weight for t in SUITES["metaworld-chunk"]} == {0.0}
     assert {t.noise for t in SUITES["metaworld-step"]} == {"step"}
+
+
+def _episode(arm, seed, success, repeat=0, task="t"):
+    return EpisodeRecord(arm=arm, task=task, seed=seed, success=success, episode_return=0.0, length=1,
+                         decisions=1, invalid_steps=0, terminated=False, truncated=False,
+                         propose_seconds=0.0, score_seconds=0.0, choose_seconds=0.0, repeat=repeat)
+
+
+def test_paired_comparison_matches_episodes_by_task_seed_and_stream():
+    recs = [_episode("sva", s, True, r) for s in range(3) for r in range(2)]
+    recs += [_episode("base", s, s == 0 and r == 1, r) for s in range(3) for r in range(2)]
+    recs.append(_episode("base", 99, True))  # played by base only: not a pair
+    res = EvalResults(recs)
+    d = res.paired("sva", "base")
+    assert (d["pairs"], d["wins"], d["losses"]) == (6, 5, 0)
+    assert d["diff"] == pytest.approx(5 / 6)
+    assert "| base | +0.83 |" in res.paired_markdown("sva")
+    with pytest.raises(KeyError, match="arms 'sva' and 'x' share no episode"):
+        EvalResults(recs + [_episode("x", 50, True)]).paired("sva", "x")

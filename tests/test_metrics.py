@@ -42,3 +42,24 @@ def test_wilson_interval():
     assert wilson_interval(20, 20)[1] == 1.0
     with pytest.raises(ValueError, match=r"successes must be in \[0, n=3\], got 4"):
         wilson_interval(4, 3)
+
+
+def test_paired_difference_exact_cases():
+    from sva_gym.metrics import paired_difference
+
+    assert paired_difference([1, 0, 1], [1, 0, 1]) == (0.0, 0.0, 0.0)
+    assert paired_difference([1, 1, 1, 1], [0, 0, 0, 0]) == (1.0, 1.0, 1.0)
+    diff, low, high = paired_difference([1] * 30 + [0] * 10, [0] * 10 + [1] * 20 + [0] * 10)
+    assert diff == 0.25 and low < 0.25 < high
+    # pairing: the same marginal rates, but the arms agree everywhere except 8 episodes
+    d2, low2, high2 = paired_difference([1] * 28 + [0] * 12, [1] * 20 + [0] * 20)
+    assert d2 == 0.2 and low2 > 0.0
+
+
+def test_paired_difference_errors():
+    from sva_gym.metrics import paired_difference
+
+    with pytest.raises(ValueError, match="paired outcomes need two 1-d sequences of one length, got 2 and 3"):
+        paired_difference([1, 0], [1, 0, 1])
+    with pytest.raises(ValueError, match="at least one pair"):
+        paired_difference([], [])
