@@ -22,7 +22,6 @@ True
 from __future__ import annotations
 
 import os
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +29,7 @@ import numpy as np
 
 from sva_gym.dataset import DatasetInfo, ValueDataset
 from sva_gym.errors import DatasetError, require_package
+from sva_gym.targets import state_groups
 
 __all__ = ["PreferenceScorer", "pairwise_loss", "preference_pairs"]
 
@@ -53,14 +53,10 @@ def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_p
     >>> preference_pairs(ds).tolist()
     [[1, 0], [2, 0], [1, 2]]
     """
-    groups: dict[tuple, list[int]] = defaultdict(list)
-    for i, s in enumerate(dataset):
-        key = (s.task, s.episode, s.step, s.depth, np.asarray(s.obs, np.float64).tobytes())
-        groups[key].append(i)
     rng = np.random.default_rng(seed)
     targets = dataset.targets() if len(dataset) else np.zeros(0)
     out = []
-    for idx in groups.values():
+    for idx in state_groups(dataset):
         pairs = []
         for a in range(len(idx)):
             for b in range(a + 1, len(idx)):
