@@ -58,6 +58,7 @@ class Settings:
     seeds: tuple[int, ...] = tuple(range(10))  # split into search / held-out
     split: tuple[int, int] = (3, 2)
     val_seeds: tuple[int, ...] = ()  # lambda sweep; empty: no sweep
+    val_repeats: int = 1  # episodes per validation seed in the sweep (policy streams)
     passk_seeds: int = 0  # first k search seeds get pass@k rollouts (0: skip)
     passk_rollouts: int = 8
     num_candidates: int = 8  # search
@@ -150,7 +151,8 @@ def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str,
             arm = BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
                              name="sva")
             res = evaluate_arms(env, policy, [arm], s.val_seeds, success=s.success, task=task,
-                                stop_on_success=s.stop_on_success, policy_seed=1)
+                                stop_on_success=s.stop_on_success, policy_seed=1,
+                                repeats=s.val_repeats)
             rows.append({"lambda_u": lu, "lambda_p": lp, "val_success": res.success_rate("sva"),
                          "episodes": len(res)})
     return rows

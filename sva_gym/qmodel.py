@@ -62,6 +62,9 @@ class QModelConfig:
     # weight of a Bradley-Terry loss on pairs of candidates of one state, ordered by target
     # (best-of-N only needs the order within a state; 0 = regression only)
     rank_loss_weight: float = 0.0
+    # weight of the value regression (mean and per-head losses); 0 with rank_loss_weight > 0
+    # gives a pure ranking model whose outputs order candidates but are not in reward units
+    value_loss_weight: float = 1.0
     seed: int = 0
     num_threads: int = 1  # torch CPU threads while fitting/predicting; small MLPs run best on 1
 
@@ -157,6 +160,12 @@ class QModel:
         self.config = QModelConfig(**hyperparameters)
         if self.config.num_heads < 1:
             raise ValueError(f"num_heads must be >= 1, got {self.config.num_heads}")
+        c = self.config
+        if c.rank_loss_weight < 0 or c.value_loss_weight < 0 or c.rank_loss_weight == c.value_loss_weight == 0:
+            raise ValueError(
+                f"rank_loss_weight ({c.rank_loss_weight}) and value_loss_weight ({c.value_loss_weight}) "
+                "must be >= 0 and not both 0"
+            )
         self.progress = progress
         self.info: DatasetInfo | None = None
         self.net = None
@@ -293,6 +302,8 @@ class QModel:
                     w = weights[idx] * sw[:, None]
                     per_head = loss_fn(heads, target[:, None].expand_as(heads))
                     loss = loss + cfg.head_loss_weight * (per_head * w).sum() / w.sum().clamp_min(1.0)
+                if cfg.value_loss_weight != 1.0:
+                    loss = cfg.value_loss_weight * loss
                 if pairs is not None:
                     pick = torch.randint(len(pairs), (len(idx),), generator=gen)
                     duel = self.net(x[pairs[pick].reshape(-1)]).reshape(len(idx), 2, -1)

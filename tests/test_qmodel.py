@@ -129,3 +129,16 @@ def test_rank_loss_off_is_the_plain_regression():
     b = sva_gym.QModel(epochs=3, progress=False, rank_loss_weight=0.0).fit(ds)
     obs, cands = np.zeros(2), np.linspace(-1, 1, 5)[:, None]
     np.testing.assert_array_equal(a.predict(obs, cands)[0], b.predict(obs, cands)[0])
+
+
+def test_pure_ranking_model_and_loss_weight_errors():
+    from sva_gym.evaluate import pairwise_accuracy
+
+    ds = _offset_states()
+    ranked = sva_gym.QModel(epochs=60, progress=False, val_fraction=0.0, bootstrap=False,
+                            rank_loss_weight=1.0, value_loss_weight=0.0).fit(ds)
+    assert pairwise_accuracy(ranked, ds)[0] >= 0.95
+    for kw, shown in [({"rank_loss_weight": -1.0}, r"rank_loss_weight \(-1.0\)"),
+                      ({"value_loss_weight": 0.0}, r"rank_loss_weight \(0.0\) and value_loss_weight \(0.0\)")]:
+        with pytest.raises(ValueError, match=shown + ".*must be >= 0 and not both 0"):
+            sva_gym.QModel(**kw)
