@@ -343,15 +343,19 @@ _QUICK_V1 = Settings(
     qmodel={"epochs": 30},
 )
 
-# The Q-model of the current profiles: per-state centred candidates (CentredQ), regression
-# plus a within-state ranking loss, trained on every searched episode (no episode held out
-# for early stopping: with 6 search episodes that is a sixth of the data)
-_RANKED_Q = {"epochs": 30, "rank_loss_weight": 1.0, "val_fraction": 0.0}
+# The Q-model of the current profiles: regression plus a within-state ranking loss, heads of
+# the backbone's width (128) and 20 epochs (the default 512-wide heads over-fit a few thousand
+# samples), trained on every searched episode (no episode held out for early stopping)
+_RANKED_Q = {"epochs": 20, "head_hidden": 128, "rank_loss_weight": 1.0, "val_fraction": 0.0}
 
 PROFILES: dict[str, Settings] = {
     # about 10 min on 2 shared cores: 6 search / 4 held-out seeds per task
-    "quick": replace(_QUICK_V1, q_inputs="centred", qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
-                     val_seeds=tuple(range(500, 508))),
+    "quick": replace(_QUICK_V1, qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
+                     val_seeds=tuple(range(500, 508)), val_repeats=3),
+    # the first bimodal-suite profile: centred inputs, 512-wide heads, 30 epochs
+    "quick-v3": replace(_QUICK_V1, q_inputs="centred", lambda_p_grid=(0.0, 3.0),
+                        val_seeds=tuple(range(500, 508)),
+                        qmodel={"epochs": 30, "rank_loss_weight": 1.0, "val_fraction": 0.0}),
     # the second quick profile: centred inputs, regression only (suite metaworld-chunk)
     "quick-v2": replace(_QUICK_V1, q_inputs="centred"),
     # the first quick profile: raw chunks into the Q-model (suite metaworld-step)
@@ -361,9 +365,9 @@ PROFILES: dict[str, Settings] = {
         seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,
         passk_rollouts=16, num_candidates=8, num_simulations=32, rollout_depth=5, n=16,
         oracle_depth=3, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
-        calib_decisions=20, q_inputs="centred",
+        calib_decisions=20, val_repeats=2,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
-        qmodel={**_RANKED_Q, "epochs": 40},
+        qmodel=_RANKED_Q,
     ),
 }
 

@@ -366,7 +366,7 @@ def test_centred_q_scores_offsets_from_the_state_mean():
 def test_bench_profiles_and_q_inputs():
     from sva_gym.bench import PROFILES, SUITES
 
-    assert PROFILES["quick"].q_inputs == "centred" and PROFILES["quick-v1"].q_inputs == "chunk"
+    assert PROFILES["quick-v2"].q_inputs == "centred" and PROFILES["quick-v1"].q_inputs == "chunk"
     assert PROFILES["quick"].qmodel["rank_loss_weight"] > 0 and "rank_loss_weight" not in PROFILES["quick-v2"].qmodel
     assert {t.noise for t in SUITES["metaworld"]} == {"chunk"}
     assert all(t.bias_weight > 0.5 for t in SUITES["metaworld"])  # the majority mode is the wrong one
