@@ -19,7 +19,7 @@ from sva_gym.adapters.experts import metaworld_expert
 from sva_gym.adapters.metaworld import make_metaworld
 
 import sva_gym
-from sva_gym.evaluate import CentredQ, advantage_targets
+from sva_gym.evaluate import advantage_targets
 
 
 def main() -> None:
@@ -53,9 +53,9 @@ def main() -> None:
     print(f"search: {len(dataset)} samples from {args.search_episodes} episodes")
 
     # Value: distil the search targets into a Q ensemble. Best-of-N only compares the
-    # candidates of one state, so the Q-model sees each candidate's offset from the mean of
-    # its state's candidates (CentredQ), learns per-state advantages, and adds a ranking loss.
-    q = CentredQ(sva_gym.QModel(progress=False, epochs=30, rank_loss_weight=1.0, val_fraction=0.0))
+    # candidates of one state, so the Q-model learns per-state advantages with a ranking loss
+    # next to the regression, and keeps its heads small (a few thousand samples).
+    q = sva_gym.QModel(progress=False, epochs=20, head_hidden=128, rank_loss_weight=1.0, val_fraction=0.0)
     q.fit(advantage_targets(dataset))
 
     # Act: best-of-N with the Q-model, on held-out seeds, against the plain expert.
