@@ -349,7 +349,7 @@ _QUICK_V1 = Settings(
 _RANKED_Q = {"epochs": 20, "head_hidden": 128, "rank_loss_weight": 1.0, "val_fraction": 0.0}
 
 PROFILES: dict[str, Settings] = {
-    # about 10 min on 2 shared cores: 6 search / 4 held-out seeds per task
+    # 4-7 min here with --jobs 2: 6 search / 4 held-out seeds per task
     "quick": replace(_QUICK_V1, qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
                      val_seeds=tuple(range(500, 508)), val_repeats=3),
     # the first bimodal-suite profile: centred inputs, 512-wide heads, 30 epochs
