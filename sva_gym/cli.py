@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["load_object", "main", "make_env", "make_policy", "parse_seeds"]
+__all__ = ["load_object", "main", "make_env", "make_policy", "parse_hyperparameter", "parse_seeds"]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -147,8 +147,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.min_visits > 1:
         ds = ds.filter(lambda s: s.visits >= args.min_visits)
     print(f"loaded {ds}")
-    hp = {k: v for k, v in (("epochs", args.epochs), ("lr", args.lr), ("batch_size", args.batch_size),
-                            ("num_heads", args.num_heads), ("seed", args.seed)) if v is not None}
+    hp = _qmodel_hyperparameters(args, {"epochs": args.epochs, "lr": args.lr, "batch_size": args.batch_size,
+                                        "num_heads": args.num_heads, "seed": args.seed})
     q = QModel(progress=not args.quiet, **hp).fit(ds)
     q.save(args.out)
     last = q.history[-1] if q.history else {}
@@ -156,10 +156,45 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_hyperparameter(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` -> ``(key, value)``, the value read as a Python literal (else a string).
+
+    >>> parse_hyperparameter("rank_loss_weight=1.0"), parse_hyperparameter("backbone=mlp")
+    (('rank_loss_weight', 1.0), ('backbone', 'mlp'))
+    """
+    import ast
+
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip().isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. rank_loss_weight=1.0), got {text!r}")
+    try:
+        value = ast.literal_eval(raw.strip())
+    except (ValueError, SyntaxError):
+        value = raw.strip()
+    return key.strip(), value
+
+
+def _qmodel_hyperparameters(args: argparse.Namespace, flags: dict[str, Any]) -> dict[str, Any]:
+    """The named QModel flags that were given, plus every ``--qmodel KEY=VALUE``."""
+    hp = {k: v for k, v in flags.items() if v is not None}
+    for key, value in getattr(args, "qmodel", None) or []:
+        if key in hp:
+            raise ValueError(f"QModel hyperparameter {key!r} is given twice (its own flag and --qmodel, "
+                             "or --qmodel twice); give it once")
+        hp[key] = value
+    from sva_gym.qmodel import QModelConfig
+
+    unknown = sorted(set(hp) - set(QModelConfig.__dataclass_fields__))
+    if unknown:
+        raise ValueError(f"unknown QModel hyperparameters {unknown} in --qmodel; expected some of "
+                         f"{sorted(QModelConfig.__dataclass_fields__)}")
+    return hp
+
+
 def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
     from sva_gym.bench import Settings
 
-    hp = {} if args.epochs is None else {"epochs": args.epochs}
+    hp = _qmodel_hyperparameters(args, {"epochs": args.epochs})
     return Settings(
         seeds=tuple(args.seeds), split=args.split, val_seeds=tuple(args.val_seeds or ()),
         num_candidates=args.num_candidates, num_simulations=args.num_simulations,
@@ -357,6 +392,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--batch-size", type=int)
     t.add_argument("--num-heads", type=int)
     t.add_argument("--seed", type=int)
+    t.add_argument("--qmodel", type=parse_hyperparameter, action="append", metavar="KEY=VALUE",
+                   help="a QModel hyperparameter (any QModelConfig field), repeatable: "
+                        "--qmodel rank_loss_weight=1.0 --qmodel head_hidden=128")
     t.add_argument("--min-visits", type=int, default=1, help="train on edges visited at least this often")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=_cmd_train)
@@ -382,6 +420,9 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--oracle-depth", type=int, default=2,
                         help="policy decisions the oracle rolls out after each candidate")
         sp.add_argument("--epochs", type=int, default=None, help="QModel epochs")
+        sp.add_argument("--qmodel", type=parse_hyperparameter, action="append", metavar="KEY=VALUE",
+                        help="a QModel hyperparameter (any QModelConfig field), repeatable: "
+                        "--qmodel rank_loss_weight=1.0 --qmodel head_hidden=128")
         sp.add_argument("--q-targets", default="advantage", choices=("advantage", "q"),
                         help="train on returns centred per state (advantage) or raw (q)")
         sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),

@@ -47,3 +47,26 @@ def test_seeds_and_specs():
 def test_console_entry_point_is_installed():
     out = subprocess.run([sys.executable, "-m", "sva_gym.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "check-restore" in out.stdout
+
+
+def test_train_takes_any_qmodel_hyperparameter(tmp_path, capsys, monkeypatch):
+    import sva_gym
+    from sva_gym.cli import parse_hyperparameter
+
+    monkeypatch.chdir(__file__.rsplit("/tests/", 1)[0])
+    data, q = tmp_path / "data", tmp_path / "q.pt"
+    assert main(["search", *ENV, "--policy", POLICY, "--success", "survive", "--seeds", "0:1",
+                 "--num-simulations", "4", "--rollout-depth", "2", "--out", str(data), "--quiet"]) == 0
+    args = ["train", "--data", str(data), "--out", str(q), "--epochs", "2", "--quiet",
+            "--qmodel", "rank_loss_weight=1.0", "--qmodel", "head_hidden=16"]
+    assert main(args) == 0
+    cfg = sva_gym.QModel.load(q, progress=False).config
+    assert (cfg.rank_loss_weight, cfg.head_hidden, cfg.epochs) == (1.0, 16, 2)
+    capsys.readouterr()
+    assert main(args[:-2] + ["--qmodel", "epochs=3"]) == 2
+    assert "QModel hyperparameter 'epochs' is given twice" in capsys.readouterr().err
+    assert main(args[:-2] + ["--qmodel", "heads=3"]) == 2
+    assert "unknown QModel hyperparameters ['heads'] in --qmodel" in capsys.readouterr().err
+    with pytest.raises(argparse.ArgumentTypeError, match="expected KEY=VALUE"):
+        parse_hyperparameter("rank_loss_weight")
+    assert parse_hyperparameter("backbone=mlp") == ("backbone", "mlp")
