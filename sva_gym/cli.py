@@ -384,6 +384,11 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--max-retries", type=int, default=2, help="retries of a job whose worker died")
     s.set_defaults(fn=_cmd_search)
 
+    def qmodel_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--qmodel", type=parse_hyperparameter, action="append", metavar="KEY=VALUE",
+                        help="a QModel hyperparameter (any QModelConfig field), repeatable: "
+                             "--qmodel rank_loss_weight=1.0 --qmodel head_hidden=128")
+
     t = sub.add_parser("train", help="fit a QModel on a dataset")
     t.add_argument("--data", required=True)
     t.add_argument("--out", required=True)
@@ -392,9 +397,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--batch-size", type=int)
     t.add_argument("--num-heads", type=int)
     t.add_argument("--seed", type=int)
-    t.add_argument("--qmodel", type=parse_hyperparameter, action="append", metavar="KEY=VALUE",
-                   help="a QModel hyperparameter (any QModelConfig field), repeatable: "
-                        "--qmodel rank_loss_weight=1.0 --qmodel head_hidden=128")
+    qmodel_arg(t)
     t.add_argument("--min-visits", type=int, default=1, help="train on edges visited at least this often")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=_cmd_train)
@@ -420,9 +423,7 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--oracle-depth", type=int, default=2,
                         help="policy decisions the oracle rolls out after each candidate")
         sp.add_argument("--epochs", type=int, default=None, help="QModel epochs")
-        sp.add_argument("--qmodel", type=parse_hyperparameter, action="append", metavar="KEY=VALUE",
-                        help="a QModel hyperparameter (any QModelConfig field), repeatable: "
-                        "--qmodel rank_loss_weight=1.0 --qmodel head_hidden=128")
+        qmodel_arg(sp)
         sp.add_argument("--q-targets", default="advantage", choices=("advantage", "q"),
                         help="train on returns centred per state (advantage) or raw (q)")
         sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),
