@@ -6,8 +6,12 @@ action followed by an ensemble of ``num_heads`` value heads, each
 normalised by the training set's mean and std; the loss is Smooth-L1 between
 the ensemble mean and the target, plus each head's Smooth-L1 under its own
 Poisson bootstrap weights, which keeps the heads diverse so that their spread
-means something. ``predict`` scores all candidates of one state in one batch and
-returns the ensemble mean and std in target (reward) units.
+means something. With ``members=M`` there are M such networks, each with its own
+backbone, initialisation, bootstrap weights and batch order (seed ``seed + m``),
+and the ensemble is all their ``M * num_heads`` heads: a deep ensemble, whose
+mean varies less from one training run to the next than one network's does.
+``predict`` scores all candidates of one state in one batch and returns the
+ensemble mean and std in target (reward) units.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from __future__ import annotations
 import copy
 import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +49,10 @@ class QModelConfig:
     backbone: str = "mlp"
     hidden: int = 128  # backbone width
     layers: int = 2  # backbone depth
-    num_heads: int = 5  # ensemble size B
+    num_heads: int = 5  # value heads B per network
+    # independently initialised and trained networks (own backbone, heads, bootstrap and seed
+    # ``seed + m``); the ensemble is all ``members * num_heads`` heads. 1: one shared backbone
+    members: int = 1
     head_hidden: int = 512
     dropout: float = 0.1
     lr: float = 1e-3
@@ -132,7 +139,20 @@ def _build_network(cfg: QModelConfig, in_dim: int):
         def forward(self, x):  # [N, in_dim] -> [N, B]
             return self.ensemble(self.backbone(x))
 
-    return QNetwork()
+    if cfg.members == 1:
+        return QNetwork()
+
+    class Members(nn.Module):
+        """``members`` independent networks; their heads side by side."""
+
+        def __init__(self):
+            super().__init__()
+            self.members = nn.ModuleList(QNetwork() for _ in range(cfg.members))
+
+        def forward(self, x):  # [N, in_dim] -> [N, members * B]
+            return torch.cat([m(x) for m in self.members], dim=-1)
+
+    return Members()
 
 
 class QModel:
@@ -160,6 +180,8 @@ class QModel:
         self.config = QModelConfig(**hyperparameters)
         if self.config.num_heads < 1:
             raise ValueError(f"num_heads must be >= 1, got {self.config.num_heads}")
+        if self.config.members < 1:
+            raise ValueError(f"members must be >= 1, got {self.config.members}")
         c = self.config
         if c.rank_loss_weight < 0 or c.value_loss_weight < 0 or c.rank_loss_weight == c.value_loss_weight == 0:
             raise ValueError(
@@ -263,38 +285,57 @@ class QModel:
             yv = torch.from_numpy(((val.targets() - t_mean) / t_std).astype(np.float32))
         else:
             xv = yv = None
-        gen = torch.Generator().manual_seed(cfg.seed)
-        torch.manual_seed(cfg.seed)
-        self.net = _build_network(cfg, x.shape[1])
-        boot_rng = np.random.default_rng(cfg.seed)
-        weights = torch.from_numpy(
-            boot_rng.poisson(1.0, size=(n, cfg.num_heads)).astype(np.float32)
-            if cfg.bootstrap else np.ones((n, cfg.num_heads), np.float32)
-        )
         visits = train.column("visits").astype(np.float32)
         sample_w = torch.from_numpy(
             visits / visits.mean() if cfg.weight_by_visits else np.ones(n, np.float32)
         )
-        opt = torch.optim.AdamW(self.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        loss_fn = torch.nn.SmoothL1Loss(reduction="none")
         pairs = None
         if cfg.rank_loss_weight > 0:
             from sva_gym.preference import preference_pairs
 
             found = preference_pairs(train, seed=cfg.seed)
             pairs = torch.from_numpy(found) if len(found) else None
-        best, best_state, stale = math.inf, None, 0
         self.history = []
+        nets = [
+            self._fit_network(replace(cfg, seed=cfg.seed + m, members=1), x, y, xv, yv, sample_w,
+                              pairs, member=m)
+            for m in range(cfg.members)
+        ]
+        if cfg.members == 1:
+            self.net = nets[0]
+        else:
+            self.net = _build_network(cfg, x.shape[1])
+            self.net.members = torch.nn.ModuleList(nets)
+        self.net.eval()
+        return self
+
+    def _fit_network(self, cfg: QModelConfig, x, y, xv, yv, sample_w, pairs, *, member: int):
+        """Train one network (``cfg.members == 1``) on normalised inputs; appends to history."""
+        torch = _torch()
+        n = len(y)
+        gen = torch.Generator().manual_seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        net = _build_network(cfg, x.shape[1])
+        boot_rng = np.random.default_rng(cfg.seed)
+        weights = torch.from_numpy(
+            boot_rng.poisson(1.0, size=(n, cfg.num_heads)).astype(np.float32)
+            if cfg.bootstrap else np.ones((n, cfg.num_heads), np.float32)
+        )
+        opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        loss_fn = torch.nn.SmoothL1Loss(reduction="none")
+        best, best_state, stale = math.inf, None, 0
         from tqdm.auto import tqdm
 
-        bar = tqdm(range(cfg.epochs), desc="fit QModel", unit="epoch", disable=not self.progress)
+        members = self.config.members
+        desc = "fit QModel" if members == 1 else f"fit QModel {member + 1}/{members}"
+        bar = tqdm(range(cfg.epochs), desc=desc, unit="epoch", disable=not self.progress)
         for epoch in bar:
-            self.net.train()
+            net.train()
             perm = torch.randperm(n, generator=gen)
             total = 0.0
             for start in range(0, n, cfg.batch_size):
                 idx = perm[start : start + cfg.batch_size]
-                heads = self.net(x[idx])  # [b, B]
+                heads = net(x[idx])  # [b, B]
                 target = y[idx]
                 sw = sample_w[idx]
                 loss = (loss_fn(heads.mean(-1), target) * sw).mean()
@@ -306,35 +347,36 @@ class QModel:
                     loss = cfg.value_loss_weight * loss
                 if pairs is not None:
                     pick = torch.randint(len(pairs), (len(idx),), generator=gen)
-                    duel = self.net(x[pairs[pick].reshape(-1)]).reshape(len(idx), 2, -1)
+                    duel = net(x[pairs[pick].reshape(-1)]).reshape(len(idx), 2, -1)
                     rank = torch.nn.functional.softplus(duel[:, 1] - duel[:, 0]).mean()
                     loss = loss + cfg.rank_loss_weight * rank
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
                 opt.step()
                 total += loss.item() * len(idx)
             record = {"epoch": epoch, "train_loss": total / n}
+            if members > 1:
+                record = {"member": member, **record}
             if xv is not None:
-                self.net.eval()
+                net.eval()
                 with torch.no_grad():
-                    record["val_loss"] = float(loss_fn(self.net(xv).mean(-1), yv).mean())
+                    record["val_loss"] = float(loss_fn(net(xv).mean(-1), yv).mean())
                 metric = record["val_loss"]
             else:
                 metric = record["train_loss"]
             self.history.append(record)
-            bar.set_postfix({k: f"{v:.4f}" for k, v in record.items() if k != "epoch"})
+            bar.set_postfix({k: f"{v:.4f}" for k, v in record.items() if k not in ("epoch", "member")})
             if metric < best - 1e-6:
-                best, best_state, stale = metric, copy.deepcopy(self.net.state_dict()), 0
+                best, best_state, stale = metric, copy.deepcopy(net.state_dict()), 0
             else:
                 stale += 1
                 if stale >= cfg.patience:
                     break
         if best_state is not None:
-            self.net.load_state_dict(best_state)
-        self.net.eval()
-        return self
+            net.load_state_dict(best_state)
+        return net
 
     # -- inference ----------------------------------------------------------------------
     def _require_fitted(self) -> None:
@@ -439,4 +481,6 @@ class QModel:
 
     def __repr__(self) -> str:
         state = f"fitted on {self.info}" if self.net is not None else "not fitted"
-        return f"QModel({self.config.backbone}, heads={self.config.num_heads}, {state})"
+        c = self.config
+        members = f", members={c.members}" if c.members > 1 else ""
+        return f"QModel({c.backbone}, heads={c.num_heads}{members}, {state})"

@@ -142,3 +142,32 @@ def test_pure_ranking_model_and_loss_weight_errors():
                       ({"value_loss_weight": 0.0}, r"rank_loss_weight \(0.0\) and value_loss_weight \(0.0\)")]:
         with pytest.raises(ValueError, match=shown + ".*must be >= 0 and not both 0"):
             sva_gym.QModel(**kw)
+
+
+def test_independent_members_are_separately_seeded_networks(tmp_path):
+    ds, obs, act, _ = known_function_dataset(200)
+    kw = {"epochs": 3, "progress": False, "val_fraction": 0.0}
+    q = sva_gym.QModel(members=3, **kw).fit(ds)
+    heads = q.predict_heads(obs[0], act[:4])
+    assert heads.shape == (15, 4)  # 3 members x 5 heads
+    # member m is exactly the one-network model with seed + m (same data, same split)
+    for m in range(3):
+        single = sva_gym.QModel(seed=m, **kw).fit(ds)
+        np.testing.assert_array_equal(heads[5 * m: 5 * m + 5], single.predict_heads(obs[0], act[:4]))
+    mean, std = q.predict(obs[0], act[:4])
+    np.testing.assert_allclose(mean, heads.mean(0))
+    np.testing.assert_allclose(std, heads.std(0))
+    assert [r["member"] for r in q.history] == [0, 0, 0, 1, 1, 1, 2, 2, 2]
+    back = sva_gym.QModel.load(q.save(tmp_path / "q.pt"))
+    assert back.config.members == 3
+    np.testing.assert_array_equal(back.predict_heads(obs[0], act[:4]), heads)
+    with pytest.raises(ValueError, match="members must be >= 1, got 0"):
+        sva_gym.QModel(members=0)
+
+
+def test_one_member_is_the_shared_backbone_model():
+    ds, obs, act, _ = known_function_dataset(100)
+    a = sva_gym.QModel(epochs=2, progress=False).fit(ds)
+    b = sva_gym.QModel(epochs=2, progress=False, members=1).fit(ds)
+    np.testing.assert_array_equal(a.predict_heads(obs[0], act[:3]), b.predict_heads(obs[0], act[:3]))
+    assert hasattr(b.net, "ensemble")  # one backbone, its heads: the file layout of before
