@@ -64,6 +64,7 @@ class Settings:
     num_candidates: int = 8  # search
     num_simulations: int = 8
     rollout_depth: int = 3
+    rollout_horizon: str = "leaf"  # SearchWrapper's: "leaf" (D decisions per leaf) or "root"
     gamma: float = 0.99
     c_puct: float = 2.0
     max_decisions: int | None = None
@@ -119,7 +120,8 @@ def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings,
     ds = ValueDataset()
     w = SearchWrapper(env, policy, num_candidates=s.num_candidates,
                       num_simulations=s.num_simulations, rollout_depth=s.rollout_depth,
-                      gamma=s.gamma, c_puct=s.c_puct, dataset=ds, task=task or None)
+                      rollout_horizon=s.rollout_horizon, gamma=s.gamma, c_puct=s.c_puct,
+                      dataset=ds, task=task or None)
     t0, wins = time.perf_counter(), 0
     limit = max_decisions if max_decisions is not None else s.max_decisions
     is_success = success_fn(s.success)

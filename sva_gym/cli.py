@@ -114,8 +114,9 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
     settings = SearchSettings(
         num_candidates=args.num_candidates, num_simulations=args.num_simulations,
-        rollout_depth=args.rollout_depth, gamma=args.gamma, c_puct=args.c_puct,
-        max_decisions=args.max_decisions, success=args.success, on_env_error=args.on_env_error,
+        rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon, gamma=args.gamma,
+        c_puct=args.c_puct, max_decisions=args.max_decisions, success=args.success,
+        on_env_error=args.on_env_error,
     )
     tasks = [t for t in args.tasks.split(",") if t] if args.tasks else None
     jobs = make_jobs(args.env, args.policy, args.seeds, tasks=tasks, task_kwarg=args.task_kwarg,
@@ -198,8 +199,8 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
     return Settings(
         seeds=tuple(args.seeds), split=args.split, val_seeds=tuple(args.val_seeds or ()),
         num_candidates=args.num_candidates, num_simulations=args.num_simulations,
-        rollout_depth=args.rollout_depth, gamma=args.gamma, c_puct=args.c_puct,
-        max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
+        rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon, gamma=args.gamma,
+        c_puct=args.c_puct, max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
         lambda_p=args.lambda_p, oracle_depth=args.oracle_depth, qmodel=hp,
         q_targets=args.q_targets, frequency=args.frequency,
         stop_on_success=not args.no_stop_on_success, success=args.success, **fixed,
@@ -368,6 +369,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--num-candidates", type=int, default=16)
     s.add_argument("--num-simulations", type=int, default=32)
     s.add_argument("--rollout-depth", type=int, default=10)
+    s.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
+                   help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
+                   "decisions from the search root (fair with dense rewards of one sign)")
     s.add_argument("--gamma", type=float, default=0.99)
     s.add_argument("--c-puct", type=float, default=2.0)
     s.add_argument("--max-decisions", type=int, default=None)
@@ -414,6 +418,9 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--num-candidates", type=int, default=8, help="search candidates")
         sp.add_argument("--num-simulations", type=int, default=8)
         sp.add_argument("--rollout-depth", type=int, default=3)
+        sp.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
+                        help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
+                        "decisions from the search root (fair with dense rewards of one sign)")
         sp.add_argument("--gamma", type=float, default=0.99)
         sp.add_argument("--c-puct", type=float, default=2.0)
         sp.add_argument("--max-decisions", type=int, default=None)

@@ -74,6 +74,8 @@ class SearchCallbacks(Protocol):
     def transition(self, state: Any, candidate: Any) -> Transition: ...
 
     def evaluate(self, state: Any, obs: Any) -> float: ...
+    # with run_mcts(..., horizon=H) it is called as evaluate(state, obs, decisions): the
+    # rollout's length, H minus the leaf's depth below the root (always >= 1)
 
 
 def puct_scores(
@@ -207,6 +209,7 @@ def run_mcts(
     num_simulations: int,
     c_puct: float,
     normalize_q: bool = True,
+    horizon: int | None = None,
 ) -> Tree:
     """Run ``num_simulations`` PUCT simulations from ``tree``'s root; return the tree.
 
@@ -217,6 +220,12 @@ def run_mcts(
     rollout) unless it is terminal, and backs the return up the path.
     A simulation whose branch fails (:class:`BranchFailed`) backs nothing up.
 
+    With ``horizon=H`` a leaf ``L < H`` edges below the root is rolled out for
+    ``H - L`` decisions (``callbacks.evaluate(state, obs, H - L)``) and the tree
+    grows no deeper than ``H`` edges (a simulation that gets there backs up the
+    path's rewards alone), so every return backed up to the root covers the same
+    ``H`` decisions; ``None`` leaves the rollout length to ``evaluate``.
+
     Selection and backup compute exactly what :func:`select_child` and
     :func:`backup` compute, on plain Python lists that mirror the tree's edge
     arrays during the search (numpy costs more than the arithmetic on a handful
@@ -225,6 +234,8 @@ def run_mcts(
     """
     if num_simulations < 1:
         raise ValueError(f"num_simulations must be >= 1, got {num_simulations}")
+    if horizon is not None and horizon < 1:
+        raise ValueError(f"horizon must be >= 1 decision or None, got {horizon}")
     root = Tree.ROOT_INDEX
     if tree.num_nodes == 0:
         raise ValueError("the tree has no root; add one with tree.add_node(state, obs)")
@@ -328,21 +339,22 @@ def run_mcts(
                     value.append(math.nan)
                     total.append(0)
                     seen.append(0)
-                    if t.terminal:
-                        leaf = 0.0
+                    if t.terminal or (horizon is not None and len(path) >= horizon):
+                        leaf = 0.0  # past the horizon: the path's rewards alone, no expansion
                     else:
                         tree.expand(child, *callbacks.propose(t.state, t.obs))
                         num_actions[child] = int(tree.num_actions[child])
                         c_prior[child] = [c_puct * p for p in tree.prior[child].tolist()]
                         try:
-                            leaf = float(callbacks.evaluate(t.state, t.obs))
+                            leaf = float(callbacks.evaluate(t.state, t.obs) if horizon is None else
+                                         callbacks.evaluate(t.state, t.obs, horizon - len(path)))
                         except BranchFailed as exc:
                             failures.append((child, -1, f"rollout: {exc.reason}"))
                             break
                         tree.value[child] = leaf
                         value[child] = tree.value.item(child)
                     break
-                if terminal[node][a]:
+                if terminal[node][a] or (horizon is not None and len(path) >= horizon):
                     leaf = 0.0
                     break
                 node = child

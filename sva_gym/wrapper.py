@@ -232,12 +232,13 @@ class _EnvCallbacks:
             raise BranchFailed(str(err)) from err
         return obs, r, terminated, truncated, info
 
-    def evaluate(self, state: Snapshot, obs: Any) -> float:
+    def evaluate(self, state: Snapshot, obs: Any, decisions: int | None = None) -> float:
         self._goto(state)
         w = self.w
+        depth = w.rollout_depth if decisions is None else decisions
         g, disc = 0.0, 1.0
         if self.probe is not None:
-            for _ in range(w.rollout_depth):
+            for _ in range(depth):
                 ex = self._execute(self._sample(obs, 1)[0])
                 g += disc * ex.reward
                 disc *= w.gamma**ex.steps
@@ -245,7 +246,7 @@ class _EnvCallbacks:
                 if ex.done:
                     break
         else:
-            g, obs = self._rollout(obs)
+            g, obs = self._rollout(obs, depth)
         if self.guard and not finite_obs(obs):
             reason = "env returned a non-finite observation (NaN or inf) in a rollout"
             w.stats.add_failure(reason)
@@ -253,7 +254,7 @@ class _EnvCallbacks:
         return g
 
 
-    def _rollout(self, obs: Any) -> tuple[float, Any]:
+    def _rollout(self, obs: Any, depth: int) -> tuple[float, Any]:
         """The rollout loop of :meth:`evaluate`, inlined: same numbers, fewer Python calls.
 
         Rollouts are most of the search's env steps; with an 8 us env step the
@@ -269,7 +270,7 @@ class _EnvCallbacks:
         pol_t = step_t = 0.0
         calls = steps = 0
         try:
-            for _ in range(w.rollout_depth):
+            for _ in range(depth):
                 t0 = clock()
                 try:
                     raw = policy.sample(obs, 1)
@@ -370,6 +371,13 @@ class SearchWrapper(gym.Wrapper):
         num_candidates: N, candidates sampled at each expanded node.
         num_simulations: simulations per ``search()``.
         rollout_depth: D, policy decisions in each leaf rollout.
+        rollout_horizon: ``"leaf"`` (every new leaf is rolled out for D decisions,
+            as in the paper) or ``"root"`` (a leaf L edges below the search root
+            for D + 1 - L, and the tree grows at most D + 1 edges deep, so every
+            return backed up to the root covers D + 1 decisions). With dense rewards of one sign (Meta-World's are >= 0)
+            ``"leaf"`` gives the edges the search visits most longer returns, and
+            so larger Q-values, for being visited; ``"root"`` compares the
+            candidates of a state over the same horizon.
         gamma: discount per env step (a chunk of H steps discounts by ``gamma**H``).
         c_puct: PUCT exploration weight (on min-max normalised Q when ``normalize_q``).
         dataset: where samples go; ``None`` keeps none.
@@ -402,6 +410,7 @@ class SearchWrapper(gym.Wrapper):
         gamma: float = 0.99,
         c_puct: float = 2.0,
         dataset: ValueDataset | None = None,
+        rollout_horizon: str = "leaf",
         seed: int | None = None,
         action_selection: str = "visits",
         reuse_tree: bool = False,
@@ -432,6 +441,13 @@ class SearchWrapper(gym.Wrapper):
             raise ValueError(
                 f"unknown prior {prior!r}; expected one of 'auto', 'log_prob', 'frequency', 'uniform'"
             )
+        if rollout_horizon not in ("leaf", "root"):
+            raise ValueError(f"unknown rollout_horizon {rollout_horizon!r}; expected one of 'leaf', 'root'")
+        if rollout_horizon == "root" and reuse_tree:
+            raise ValueError(
+                "rollout_horizon='root' cannot reuse the tree: a kept subtree's returns were measured "
+                "from the old root; pass reuse_tree=False (the default) or rollout_horizon='leaf'"
+            )
         if on_env_error not in ("fail_branch", "raise"):
             raise ValueError(
                 f"unknown on_env_error {on_env_error!r}; expected one of 'fail_branch', 'raise'"
@@ -443,6 +459,7 @@ class SearchWrapper(gym.Wrapper):
         self.num_candidates = int(num_candidates)
         self.num_simulations = int(num_simulations)
         self.rollout_depth = int(rollout_depth)
+        self.rollout_horizon = rollout_horizon
         self.gamma = float(gamma)
         self.c_puct = float(c_puct)
         self.dataset = dataset
@@ -555,6 +572,7 @@ class SearchWrapper(gym.Wrapper):
             run_mcts(
                 tree, callbacks, num_simulations=self.num_simulations,
                 c_puct=self.c_puct, normalize_q=self.normalize_q,
+                horizon=self.rollout_depth + 1 if self.rollout_horizon == "root" else None,
             )
         finally:
             t0 = time.perf_counter()

@@ -283,3 +283,81 @@ def test_continuous_actions_and_chunks_on_pendulum():
     np.testing.assert_allclose(result.priors, np.exp(lp - lp.max()) / np.exp(lp - lp.max()).sum())
     _, reward, *_ , info = env.step(result.action)
     assert info["chunk_steps"] == 3 and reward < 0
+
+
+class AliveEnv(gym.Env):
+    """Pays 1 every step and never ends: a return is its length, so horizons show in Q."""
+
+    action_space = gym.spaces.Discrete(2)
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([0.0]), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.array([float(self.t)]), 1.0, False, False, {}
+
+    def get_state(self):
+        return self.t
+
+    def set_state(self, state):
+        self.t = int(state)
+
+
+@pytest.mark.parametrize("horizon", ["leaf", "root"])
+def test_rollout_horizon_fixes_the_length_of_every_return(horizon):
+    ds = sva_gym.ValueDataset()
+    env = sva_gym.SearchWrapper(AliveEnv(), RandomDiscrete(2), num_candidates=8, num_simulations=12,
+                                rollout_depth=2, gamma=1.0, dataset=ds, rollout_horizon=horizon)
+    env.reset(seed=0)
+    result = env.search()
+    assert result.visit_counts.sum() == 12 and result.visit_counts.max() > 1
+    if horizon == "root":
+        # every return from the root covers rollout_depth + 1 = 3 steps of reward 1
+        np.testing.assert_array_equal(result.q_values, [3.0, 3.0])
+        # an edge d levels down sees the rest of that horizon: 3 - d steps; none is deeper
+        assert {(x.depth, x.target) for x in ds} == {(0, 3.0), (1, 2.0), (2, 1.0)}
+    else:
+        # every leaf is rolled out for 2 decisions: deeper leaves give longer returns, and the
+        # more visited edge has the larger mean only for being visited more
+        most = int(np.argmax(result.visit_counts))
+        assert result.q_values[most] > 3.0
+        assert result.q_values[most] > result.q_values[1 - most]
+
+
+def test_run_mcts_passes_the_rest_of_the_horizon_to_evaluate():
+    calls = []
+
+    class Chain:  # one candidate per node, so the tree is a chain and leaf L is L edges down
+        def propose(self, state, obs):
+            return np.array([0]), np.array([1.0])
+
+        def transition(self, state, candidate):
+            return Transition(state + 1, np.array([state + 1.0]), 0.0, 1.0, False, 1, {})
+
+        def evaluate(self, state, obs, decisions=None):
+            calls.append(decisions)
+            return 0.0
+
+    tree = Tree.empty(1, capacity=8)
+    tree.add_node(0, np.array([0.0]))
+    run_mcts(tree, Chain(), num_simulations=5, c_puct=1.0, horizon=3)
+    assert calls == [2, 1]  # the third leaf is at the horizon: not expanded, not rolled out
+    assert tree.num_nodes == 4 and tree.visits[0, 0] == 5
+    tree = Tree.empty(1, capacity=8)
+    tree.add_node(0, np.array([0.0]))
+    calls.clear()
+    run_mcts(tree, Chain(), num_simulations=2, c_puct=1.0)
+    assert calls == [None, None]
+    with pytest.raises(ValueError, match="horizon must be >= 1 decision or None, got 0"):
+        run_mcts(tree, Chain(), num_simulations=1, c_puct=1.0, horizon=0)
+
+
+def test_root_horizon_cannot_reuse_the_tree():
+    with pytest.raises(ValueError, match="rollout_horizon='root' cannot reuse the tree"):
+        sva_gym.SearchWrapper(BanditEnv([0, 1]), RandomDiscrete(2), rollout_horizon="root", reuse_tree=True)
+    with pytest.raises(ValueError, match="unknown rollout_horizon 'node'; expected one of 'leaf', 'root'"):
+        sva_gym.SearchWrapper(BanditEnv([0, 1]), RandomDiscrete(2), rollout_horizon="node")
