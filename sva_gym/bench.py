@@ -350,10 +350,19 @@ _QUICK_V1 = Settings(
 # samples), trained on every searched episode (no episode held out for early stopping)
 _RANKED_Q = {"epochs": 20, "head_hidden": 128, "rank_loss_weight": 1.0, "val_fraction": 0.0}
 
+# The current profiles' Q-model: five independently trained networks of that kind, pooled into
+# one 25-head ensemble (on validation seeds its best-of-8 success varied less between training
+# seeds and was higher than one network's; BENCHMARKS.md)
+_DEEP_Q = {**_RANKED_Q, "members": 5}
+
+_QUICK_V4 = replace(_QUICK_V1, qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
+                    val_seeds=tuple(range(500, 508)), val_repeats=3)
+
 PROFILES: dict[str, Settings] = {
-    # 4-7 min here with --jobs 2: 6 search / 4 held-out seeds per task
-    "quick": replace(_QUICK_V1, qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
-                     val_seeds=tuple(range(500, 508)), val_repeats=3),
+    # 6 search / 4 held-out seeds per task; the quick-v4 settings with the 5-network Q ensemble
+    "quick": replace(_QUICK_V4, qmodel=_DEEP_Q),
+    # the previous quick profile: one network (5 heads on one backbone); 4-7 min with --jobs 2
+    "quick-v4": _QUICK_V4,
     # the first bimodal-suite profile: centred inputs, 512-wide heads, 30 epochs
     "quick-v3": replace(_QUICK_V1, q_inputs="centred", lambda_p_grid=(0.0, 3.0),
                         val_seeds=tuple(range(500, 508)),
@@ -369,7 +378,7 @@ PROFILES: dict[str, Settings] = {
         oracle_depth=3, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
         calib_decisions=20, val_repeats=2,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
-        qmodel=_RANKED_Q,
+        qmodel=_DEEP_Q,
     ),
 }
 

@@ -1,0 +1,65 @@
+"""MCTS targets vs plain rollout returns at 8 and 24 simulations per decision. Validation seeds only.
+
+    python val_budget.py task[,task] OUT.jsonl
+
+Per task and budget: search seeds 0-11 with the quick profile's settings at that many
+simulations (cached in /tmp), the "without MCTS" rollout dataset with the same env steps;
+the 5-model pooled Q ensemble (quick profile's Q-model, training seeds 0-4) on each, the
+preference scorer on the MCTS data; best-of-8 (lambdas 0) on validation seeds 520-535 x 2.
+"""
+import json
+import os
+import sys
+import time
+import warnings
+from dataclasses import replace
+
+warnings.filterwarnings("ignore")
+from val_ensemble_lib import Pooled  # noqa: E402
+
+from sva_gym.adapters.experts import metaworld_expert  # noqa: E402
+from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
+from sva_gym.bench import _RANKED_Q, PROFILES, SUITES, search_dataset  # noqa: E402
+from sva_gym.dataset import ValueDataset  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets, collect_rollout_returns, evaluate_arms  # noqa: E402
+from sva_gym.preference import PreferenceScorer  # noqa: E402
+from sva_gym.qmodel import QModel  # noqa: E402
+
+specs = {t.name: t for t in SUITES["metaworld"]}
+VAL = list(range(520, 536))
+for task in sys.argv[1].split(","):
+    sp = specs[task]
+    pol = metaworld_expert(task, sigma=sp.sigma, chunk=sp.chunk, noise=sp.noise, seed=0, bias=sp.bias,
+                           bias_weight=sp.bias_weight)
+    env = make_metaworld(task)
+    t0 = time.time()
+    arms, info = [], {}
+    for sims in (8, 24):
+        s = replace(PROFILES["quick"], num_simulations=sims)
+        cache = f"/tmp/ds12s{sims}_{task}"
+        if os.path.exists(cache + ".steps"):
+            ds = ValueDataset.load(cache)
+            steps = json.load(open(cache + ".steps"))
+        else:
+            ds, st = search_dataset(env, pol, list(range(12)), s, task=task)
+            steps = st["env_steps"]
+            ds.save(cache)
+            json.dump(steps, open(cache + ".steps", "w"))
+        ds_mc, _ = collect_rollout_returns(
+            env, pol, list(range(12)), num_candidates=s.num_candidates, rollouts_per_decision=sims,
+            rollout_depth=s.rollout_depth, gamma=s.gamma, step_budget=steps, task=task)
+        info[f"s{sims}"] = {"mcts_samples": len(ds), "rollout_samples": len(ds_mc), "env_steps": steps}
+        for name, d in (("mcts", ds), ("roll", ds_mc)):
+            qs = [QModel(**{**_RANKED_Q, "seed": k, "progress": False}).fit(advantage_targets(d))
+                  for k in range(5)]
+            arms.append(BestOfNArm(pol, Pooled(qs), n=8, lambda_u=0.0, lambda_p=0.0, name=f"{name}{sims}_ens"))
+            arms.append(BestOfNArm(pol, qs[0], n=8, lambda_u=0.0, lambda_p=0.0, name=f"{name}{sims}_q0"))
+        arms.append(BestOfNArm(pol, PreferenceScorer().fit(ds), n=8, lambda_u=0.0, lambda_p=0.0,
+                               name=f"pref{sims}"))
+    fit_s = time.time() - t0
+    res = evaluate_arms(env, pol, arms, VAL, task=task, stop_on_success=True, policy_seed=1, repeats=2)
+    row = {"task": task, **info, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
+           **{a: res.success_rate(a) for a in res.arms}}
+    print(json.dumps(row), flush=True)
+    with open(sys.argv[2], "a") as f:
+        f.write(json.dumps(row) + "\n")

@@ -1,0 +1,71 @@
+"""Does an ensemble of independently trained Q-models beat one? Validation seeds only.
+
+    python val_ensemble.py task[,task] OUT.jsonl
+
+Per task: search seeds 0-11 with the quick profile's settings (cached in /tmp); fit the
+preference scorer and the quick profile's Q-model with training seeds 0-4; best-of-8 on
+validation seeds 520-535 x 2 policy streams (32 episodes per arm and task) for each single
+scorer (seeds 0-2) and for the 5 Q-models pooled into one ensemble (their 25 heads: mean and
+std), with lambda_u 0 / 0.5 / 1 (lambda_p 0).
+"""
+import json
+import os
+import sys
+import time
+import warnings
+
+import numpy as np
+
+warnings.filterwarnings("ignore")
+from sva_gym.adapters.experts import metaworld_expert  # noqa: E402
+from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
+from sva_gym.bench import _RANKED_Q, PROFILES, SUITES, search_dataset  # noqa: E402
+from sva_gym.dataset import ValueDataset  # noqa: E402
+from sva_gym.evaluate import BaseArm, BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
+from sva_gym.preference import PreferenceScorer  # noqa: E402
+from sva_gym.qmodel import QModel  # noqa: E402
+
+
+class Pooled:
+    """Several fitted Q-models as one ensemble: mean and std over all their heads."""
+
+    def __init__(self, models):
+        self.models = models
+
+    def predict(self, obs, candidates):
+        h = np.concatenate([m.predict_heads(obs, candidates) for m in self.models], axis=0)
+        return h.mean(0), h.std(0)
+
+
+s = PROFILES["quick"]
+specs = {t.name: t for t in SUITES["metaworld"]}
+VAL = list(range(520, 536))
+for task in sys.argv[1].split(","):
+    sp = specs[task]
+    pol = metaworld_expert(task, sigma=sp.sigma, chunk=sp.chunk, noise=sp.noise, seed=0, bias=sp.bias,
+                           bias_weight=sp.bias_weight)
+    env = make_metaworld(task)
+    t0 = time.time()
+    cache = f"/tmp/ds12_{task}"
+    if os.path.exists(cache):
+        ds = ValueDataset.load(cache)
+    else:
+        ds, _ = search_dataset(env, pol, list(range(12)), s, task=task)
+        ds.save(cache)
+    adv = advantage_targets(ds)
+    qs = [QModel(**{**_RANKED_Q, "seed": k, "progress": False}).fit(adv) for k in range(5)]
+    prefs = [PreferenceScorer(seed=k).fit(ds) for k in range(3)]
+    arms = [BaseArm(pol)]
+    for k in range(3):
+        arms.append(BestOfNArm(pol, prefs[k], n=8, lambda_u=0.0, lambda_p=0.0, name=f"pref{k}"))
+        arms.append(BestOfNArm(pol, qs[k], n=8, lambda_u=0.0, lambda_p=0.0, name=f"q{k}"))
+    ens = Pooled(qs)
+    for lu in (0.0, 0.5, 1.0):
+        arms.append(BestOfNArm(pol, ens, n=8, lambda_u=lu, lambda_p=0.0, name=f"ens5_lu{lu}"))
+    fit_s = time.time() - t0
+    res = evaluate_arms(env, pol, arms, VAL, task=task, stop_on_success=True, policy_seed=1, repeats=2)
+    row = {"task": task, "samples": len(ds), "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
+           **{a: res.success_rate(a) for a in res.arms}}
+    print(json.dumps(row), flush=True)
+    with open(sys.argv[2], "a") as f:
+        f.write(json.dumps(row) + "\n")
