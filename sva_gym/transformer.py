@@ -117,6 +117,9 @@ class TransformerQConfig:
     device: str = "cpu"  # torch device of the backbone, adapters and heads ("cuda", ...)
     bootstrap: bool = True
     head_loss_weight: float = 1.0
+    # a Bradley-Terry loss on pairs of candidates of one state (as QModelConfig's); 0 = off
+    rank_loss_weight: float = 0.0
+    value_loss_weight: float = 1.0  # scales the regression; 0 with a rank loss: ranking only
     val_fraction: float = 0.1  # share of episodes held out to pick the best epoch
     seed: int = 0
     num_threads: int = 1
@@ -234,6 +237,11 @@ class TransformerQModel:
                 raise ValueError(f"unknown {name} {value!r}; expected one of {options}")
         if cfg.num_heads < 1:
             raise ValueError(f"num_heads must be >= 1, got {cfg.num_heads}")
+        if cfg.rank_loss_weight < 0 or cfg.value_loss_weight < 0 or cfg.rank_loss_weight == cfg.value_loss_weight == 0:
+            raise ValueError(
+                f"rank_loss_weight ({cfg.rank_loss_weight}) and value_loss_weight ({cfg.value_loss_weight}) "
+                "must be >= 0 and not both 0"
+            )
         cfg.model_path = str(_check_model_path(cfg.model_path))
         self.config = cfg
         self.progress = progress
@@ -487,6 +495,12 @@ class TransformerQModel:
         params = [p for p in self.net.parameters() if p.requires_grad]
         opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         loss_fn = torch.nn.SmoothL1Loss(reduction="none")
+        pairs = None
+        if cfg.rank_loss_weight > 0:
+            from sva_gym.preference import preference_pairs
+
+            found = preference_pairs(train, seed=cfg.seed)
+            pairs = torch.from_numpy(found) if len(found) else None
         from tqdm.auto import tqdm
 
         steps = math.ceil(n / cfg.batch_size)
@@ -507,6 +521,14 @@ class TransformerQModel:
                     w = weights[idx.to(cfg.device)]
                     per_head = loss_fn(heads, target[:, None].expand_as(heads))
                     loss = loss + cfg.head_loss_weight * (per_head * w).sum() / w.sum().clamp_min(1.0)
+                if cfg.value_loss_weight != 1.0:
+                    loss = cfg.value_loss_weight * loss
+                if pairs is not None:  # as many (winner, loser) pairs as the batch has samples
+                    pick = pairs[torch.randint(len(pairs), (len(idx),), generator=gen)].reshape(-1)
+                    duel = self.net(*self._collate([seqs[i] for i in pick.tolist()], z[pick.numpy()]))
+                    duel = duel.reshape(len(idx), 2, -1)
+                    loss = loss + cfg.rank_loss_weight * torch.nn.functional.softplus(
+                        duel[:, 1] - duel[:, 0]).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:

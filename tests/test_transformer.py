@@ -255,3 +255,50 @@ def test_minilm_learns_to_rank_candidates(minilm):
     test = dataset(60, seed=1)
     mean, _ = q.predict_batch(test.obs_array(), test.action_array())
     assert np.corrcoef(mean, test.targets())[0, 1] > 0.6  # measured 0.80
+
+
+def state_dataset(n_states=12, k=4, seed=0, offset=20.0):
+    """k candidates per state; the larger first action entry is always better, but each state's
+    own value (a large random offset) dominates the targets."""
+    rng = np.random.default_rng(seed)
+    samples = []
+    for i in range(n_states):
+        o = rng.uniform(-1, 1, 3)
+        base = offset * rng.normal()
+        for a in rng.uniform(-1, 1, (k, 2)):
+            samples.append(sva_gym.Sample(obs=o, action=a, target=float(base + a[0]), episode=i))
+    return sva_gym.ValueDataset(samples)
+
+
+def test_rank_loss_off_is_the_regression_and_on_changes_the_fit(decoder):
+    ds = state_dataset()
+    obs, cands = np.zeros(3), np.array([[-0.5, 0.0], [0.5, 0.0]])
+    kw = {"epochs": 1, "lr": 1e-3, "progress": False, "val_fraction": 0.0}
+    plain = TransformerQModel(decoder, **kw).fit(ds).predict(obs, cands)[0]
+    off = TransformerQModel(decoder, rank_loss_weight=0.0, **kw).fit(ds).predict(obs, cands)[0]
+    np.testing.assert_array_equal(plain, off)
+    ranked = TransformerQModel(decoder, rank_loss_weight=1.0, **kw).fit(ds).predict(obs, cands)[0]
+    assert not np.array_equal(plain, ranked)
+    for bad, shown in [({"rank_loss_weight": -1.0}, r"rank_loss_weight \(-1.0\)"),
+                       ({"value_loss_weight": 0.0}, r"rank_loss_weight \(0.0\) and value_loss_weight \(0.0\)")]:
+        with pytest.raises(ValueError, match=shown + ".*must be >= 0 and not both 0"):
+            TransformerQModel(decoder, **bad)
+    # through the QModel front door as well
+    q = sva_gym.QModel(backbone="hf", model_path=decoder, rank_loss_weight=1.0, epochs=1)
+    assert q.config.rank_loss_weight == 1.0
+
+
+@pytest.mark.slow
+def test_minilm_rank_loss_orders_the_candidates_of_a_state(minilm):
+    from sva_gym.targets import pairwise_accuracy
+
+    train, test = state_dataset(40, seed=0), state_dataset(20, seed=1)
+    kw = {"epochs": 8, "lr": 1e-3, "progress": False, "val_fraction": 0.0}
+    plain = TransformerQModel(minilm, **kw).fit(train)
+    # ranking only: the state offsets (std 20) would swamp a regression of the 0-1 differences
+    ranked = TransformerQModel(minilm, rank_loss_weight=1.0, value_loss_weight=0.0, **kw).fit(train)
+    acc_plain, pairs = pairwise_accuracy(plain, test)
+    acc_ranked, _ = pairwise_accuracy(ranked, test)
+    assert pairs == 20 * 6
+    print(f"held-out pairwise accuracy: regression {acc_plain:.2f}, with rank loss {acc_ranked:.2f}")
+    assert acc_ranked > acc_plain and acc_ranked >= 0.8
