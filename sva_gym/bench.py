@@ -65,6 +65,7 @@ class Settings:
     num_simulations: int = 8
     rollout_depth: int = 3
     rollout_horizon: str = "leaf"  # SearchWrapper's: "leaf" (D decisions per leaf) or "root"
+    search_prior: str = "auto"  # SearchWrapper's prior: "auto", "log_prob", "frequency", "uniform"
     gamma: float = 0.99
     c_puct: float = 2.0
     max_decisions: int | None = None
@@ -120,8 +121,8 @@ def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings,
     ds = ValueDataset()
     w = SearchWrapper(env, policy, num_candidates=s.num_candidates,
                       num_simulations=s.num_simulations, rollout_depth=s.rollout_depth,
-                      rollout_horizon=s.rollout_horizon, gamma=s.gamma, c_puct=s.c_puct,
-                      dataset=ds, task=task or None)
+                      rollout_horizon=s.rollout_horizon, prior=s.search_prior, gamma=s.gamma,
+                      c_puct=s.c_puct, dataset=ds, task=task or None)
     t0, wins = time.perf_counter(), 0
     limit = max_decisions if max_decisions is not None else s.max_decisions
     is_success = success_fn(s.success)
@@ -358,9 +359,15 @@ _DEEP_Q = {**_RANKED_Q, "members": 5}
 _QUICK_V4 = replace(_QUICK_V1, qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
                     val_seeds=tuple(range(500, 508)), val_repeats=3)
 
+_QUICK_V5 = replace(_QUICK_V4, qmodel=_DEEP_Q)
+
 PROFILES: dict[str, Settings] = {
-    # 6 search / 4 held-out seeds per task; the quick-v4 settings with the 5-network Q ensemble
-    "quick": replace(_QUICK_V4, qmodel=_DEEP_Q),
+    # 6 search / 4 held-out seeds per task: quick-v5 with a uniform search prior (the suite's
+    # policy puts most of its probability on the wrong mode; with its log_prob as the prior, 8
+    # simulations follow it and the MCTS advantages correlate 0.29-0.65 with it; BENCHMARKS.md)
+    "quick": replace(_QUICK_V5, search_prior="uniform"),
+    # quick-v4 with the 5-network Q ensemble; the search prior from the policy's log_prob
+    "quick-v5": _QUICK_V5,
     # the previous quick profile: one network (5 heads on one backbone); 4-7 min with --jobs 2
     "quick-v4": _QUICK_V4,
     # the first bimodal-suite profile: centred inputs, 512-wide heads, 30 epochs
@@ -378,7 +385,7 @@ PROFILES: dict[str, Settings] = {
         oracle_depth=3, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
         calib_decisions=20, val_repeats=2,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
-        qmodel=_DEEP_Q,
+        qmodel=_DEEP_Q, search_prior="uniform",
     ),
 }
 

@@ -114,8 +114,8 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
     settings = SearchSettings(
         num_candidates=args.num_candidates, num_simulations=args.num_simulations,
-        rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon, gamma=args.gamma,
-        c_puct=args.c_puct, max_decisions=args.max_decisions, success=args.success,
+        rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon, prior=args.prior,
+        gamma=args.gamma, c_puct=args.c_puct, max_decisions=args.max_decisions, success=args.success,
         on_env_error=args.on_env_error,
     )
     tasks = [t for t in args.tasks.split(",") if t] if args.tasks else None
@@ -199,8 +199,9 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
     return Settings(
         seeds=tuple(args.seeds), split=args.split, val_seeds=tuple(args.val_seeds or ()),
         num_candidates=args.num_candidates, num_simulations=args.num_simulations,
-        rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon, gamma=args.gamma,
-        c_puct=args.c_puct, max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
+        rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon,
+        search_prior=args.prior, gamma=args.gamma, c_puct=args.c_puct,
+        max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
         lambda_p=args.lambda_p, oracle_depth=args.oracle_depth, qmodel=hp,
         q_targets=args.q_targets, frequency=args.frequency,
         stop_on_success=not args.no_stop_on_success, success=args.success, **fixed,
@@ -372,6 +373,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
                    help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
                    "decisions from the search root (fair with dense rewards of one sign)")
+    s.add_argument("--prior", choices=("auto", "log_prob", "frequency", "uniform"), default="auto",
+                   help="the search's prior: the policy's log_prob if it has one ('auto'), "
+                   "candidate frequency, or uniform (for a policy sure of the wrong action)")
     s.add_argument("--gamma", type=float, default=0.99)
     s.add_argument("--c-puct", type=float, default=2.0)
     s.add_argument("--max-decisions", type=int, default=None)
@@ -421,6 +425,9 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
                         help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
                         "decisions from the search root (fair with dense rewards of one sign)")
+        sp.add_argument("--prior", choices=("auto", "log_prob", "frequency", "uniform"), default="auto",
+                        help="the search's prior: the policy's log_prob if it has one ('auto'), "
+                        "candidate frequency, or uniform (for a policy sure of the wrong action)")
         sp.add_argument("--gamma", type=float, default=0.99)
         sp.add_argument("--c-puct", type=float, default=2.0)
         sp.add_argument("--max-decisions", type=int, default=None)

@@ -82,6 +82,8 @@ class SearchSettings:
     """D, policy decisions per leaf rollout."""
     rollout_horizon: str = "leaf"
     """'leaf' (D decisions from every new leaf) or 'root' (returns cover D + 1 decisions from the root)."""
+    prior: str = "auto"
+    """The search's prior: 'auto', 'log_prob', 'frequency' or 'uniform' (see SearchWrapper)."""
     gamma: float = 0.99
     """Discount per env step."""
     c_puct: float = 2.0
@@ -285,8 +287,9 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
         _seed_policy(policy, job.job_policy_seed())
         wrapper = SearchWrapper(
             env, policy, num_candidates=s.num_candidates, num_simulations=s.num_simulations,
-            rollout_depth=s.rollout_depth, rollout_horizon=s.rollout_horizon, gamma=s.gamma,
-            c_puct=s.c_puct, dataset=ValueDataset(), task=job.task, on_env_error=s.on_env_error,
+            rollout_depth=s.rollout_depth, rollout_horizon=s.rollout_horizon, prior=s.prior,
+            gamma=s.gamma, c_puct=s.c_puct, dataset=ValueDataset(), task=job.task,
+            on_env_error=s.on_env_error,
         )
         wrapper.episode = job.index - 1  # reset() makes it job.index
         wrapper.reset(seed=job.seed)

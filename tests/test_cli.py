@@ -70,3 +70,19 @@ def test_train_takes_any_qmodel_hyperparameter(tmp_path, capsys, monkeypatch):
     with pytest.raises(argparse.ArgumentTypeError, match="expected KEY=VALUE"):
         parse_hyperparameter("rank_loss_weight")
     assert parse_hyperparameter("backbone=mlp") == ("backbone", "mlp")
+
+
+def test_search_takes_the_prior_and_the_rollout_horizon(tmp_path, monkeypatch):
+    import numpy as np
+
+    import sva_gym
+
+    monkeypatch.chdir(__file__.rsplit("/tests/", 1)[0])
+    data = tmp_path / "data"
+    assert main(["search", *ENV, "--policy", POLICY, "--success", "survive", "--seeds", "0:1",
+                 "--num-simulations", "6", "--rollout-depth", "2", "--num-candidates", "4",
+                 "--prior", "uniform", "--rollout-horizon", "root", "--out", str(data), "--quiet"]) == 0
+    ds = sva_gym.ValueDataset.load(data)
+    # CartPole's 2 actions as edges: a uniform prior gives each edge of a node 1 / (its edges)
+    assert set(np.round(ds.column("prior"), 6)) <= {0.5, 1.0}
+    assert ds.column("depth").max() <= 2  # the tree grows at most rollout_depth + 1 edges deep

@@ -368,11 +368,13 @@ def test_bench_profiles_and_q_inputs():
 
     assert PROFILES["quick-v2"].q_inputs == "centred" and PROFILES["quick-v1"].q_inputs == "chunk"
     assert PROFILES["quick"].qmodel["rank_loss_weight"] > 0 and "rank_loss_weight" not in PROFILES["quick-v2"].qmodel
-    # quick is quick-v4 with a 5-network Q ensemble, nothing else changed
+    # quick-v5 is quick-v4 with a 5-network Q ensemble; quick is quick-v5 with a uniform search prior
     from dataclasses import replace
 
-    assert PROFILES["quick"].qmodel == {**PROFILES["quick-v4"].qmodel, "members": 5}
-    assert replace(PROFILES["quick"], qmodel={}) == replace(PROFILES["quick-v4"], qmodel={})
+    assert PROFILES["quick-v5"].qmodel == {**PROFILES["quick-v4"].qmodel, "members": 5}
+    assert replace(PROFILES["quick-v5"], qmodel={}) == replace(PROFILES["quick-v4"], qmodel={})
+    assert PROFILES["quick"] == replace(PROFILES["quick-v5"], search_prior="uniform")
+    assert PROFILES["quick-v5"].search_prior == "auto"
     assert {t.noise for t in SUITES["metaworld"]} == {"chunk"}
     assert all(t.bias_weight > 0.5 for t in SUITES["metaworld"])  # the majority mode is the wrong one
     assert {t.bias_weight for t in SUITES["metaworld-chunk"]} == {0.0}

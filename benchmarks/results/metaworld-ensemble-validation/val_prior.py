@@ -1,0 +1,75 @@
+"""The search's prior: the policy's log_prob (as before) against uniform. Validation seeds only.
+
+    python val_prior.py task[,task] OUT.jsonl
+
+Per task: search seeds 0-11 with the quick profile's settings and prior="uniform" (cached in
+/tmp); the 5-model pooled Q ensemble (training seeds 0-4) and the preference scorer on it;
+best-of-8 (lambdas 0) on validation seeds 520-535 x 2 policy streams. Also, over root states
+with 3+ candidates, the mean within-state correlation of the MCTS advantage with the policy's
+log_prob, for this data and for the log_prob-prior data of val_budget.py.
+"""
+import json
+import os
+import sys
+import time
+import warnings
+from dataclasses import replace
+
+import numpy as np
+
+warnings.filterwarnings("ignore")
+from val_ensemble_lib import Pooled  # noqa: E402
+
+from sva_gym.adapters.experts import metaworld_expert  # noqa: E402
+from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
+from sva_gym.bench import _RANKED_Q, PROFILES, SUITES, search_dataset  # noqa: E402
+from sva_gym.dataset import ValueDataset  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
+from sva_gym.preference import PreferenceScorer  # noqa: E402
+from sva_gym.qmodel import QModel  # noqa: E402
+from sva_gym.targets import state_groups  # noqa: E402
+
+
+def prior_corr(ds, pol):
+    tg, out = ds.targets(), []
+    for idx in state_groups(ds):
+        if len(idx) < 3 or ds[idx[0]].depth != 0:
+            continue
+        adv = tg[idx] - tg[idx].mean()
+        lp = np.asarray(pol.log_prob(ds[idx[0]].obs, np.stack([ds[i].action for i in idx])), float)
+        if adv.std() > 0 and lp.std() > 0:
+            out.append(np.corrcoef(adv, lp)[0, 1])
+    return float(np.mean(out))
+
+
+specs = {t.name: t for t in SUITES["metaworld"]}
+VAL = list(range(520, 536))
+for task in sys.argv[1].split(","):
+    sp = specs[task]
+    pol = metaworld_expert(task, sigma=sp.sigma, chunk=sp.chunk, noise=sp.noise, seed=0, bias=sp.bias,
+                           bias_weight=sp.bias_weight)
+    env = make_metaworld(task)
+    t0 = time.time()
+    s = replace(PROFILES["quick"], search_prior="uniform")
+    cache = f"/tmp/ds12s8uniform_{task}"
+    if os.path.exists(cache + ".steps"):
+        ds = ValueDataset.load(cache)
+        steps = json.load(open(cache + ".steps"))
+    else:
+        ds, st = search_dataset(env, pol, list(range(12)), s, task=task)
+        steps = st["env_steps"]
+        ds.save(cache)
+        json.dump(steps, open(cache + ".steps", "w"))
+    old = ValueDataset.load(f"/tmp/ds12s8_{task}")
+    info = {"samples": len(ds), "env_steps": steps, "corr_adv_logprob_uniform": prior_corr(ds, pol),
+            "corr_adv_logprob_logprob": prior_corr(old, pol)}
+    qs = [QModel(**{**_RANKED_Q, "seed": k, "progress": False}).fit(advantage_targets(ds)) for k in range(5)]
+    arms = [BestOfNArm(pol, Pooled(qs), n=8, lambda_u=0.0, lambda_p=0.0, name="uniform_ens"),
+            BestOfNArm(pol, PreferenceScorer().fit(ds), n=8, lambda_u=0.0, lambda_p=0.0, name="uniform_pref")]
+    fit_s = time.time() - t0
+    res = evaluate_arms(env, pol, arms, VAL, task=task, stop_on_success=True, policy_seed=1, repeats=2)
+    row = {"task": task, **info, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
+           **{a: res.success_rate(a) for a in res.arms}}
+    print(json.dumps(row), flush=True)
+    with open(sys.argv[2], "a") as f:
+        f.write(json.dumps(row) + "\n")
