@@ -23,7 +23,7 @@ from sva_gym.evaluate import (BaseArm, BestOfNArm, CentredQ, advantage_targets, 
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
-s = PROFILES["quick"]
+s = PROFILES["quick-v3"]  # only its search settings are used: those of every profile quick-v1..v5
 specs = {t.name: t for t in SUITES["metaworld"]}
 VARIANTS = {
     "q_centred": lambda: CentredQ(QModel(progress=False, epochs=30)),

@@ -20,7 +20,7 @@ from sva_gym.evaluate import BaseArm, BestOfNArm, CentredQ, advantage_targets, e
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
-s = PROFILES["quick"]
+s = PROFILES["quick-v3"]  # only its search settings are used: those of every profile quick-v1..v5
 specs = {t.name: t for t in SUITES["metaworld"]}
 Q = {"progress": False, "epochs": 30, "rank_loss_weight": 1.0, "val_fraction": 0.0}
 Q1 = {**Q, "num_heads": 1, "dropout": 0.0, "bootstrap": False}

@@ -8,43 +8,29 @@ the 5-model pooled Q ensemble (quick profile's Q-model, training seeds 0-4) on e
 preference scorer on the MCTS data; best-of-8 (lambdas 0) on validation seeds 520-535 x 2.
 """
 import json
-import os
 import sys
 import time
 import warnings
 from dataclasses import replace
 
 warnings.filterwarnings("ignore")
-from val_ensemble_lib import Pooled  # noqa: E402
-
-from sva_gym.adapters.experts import metaworld_expert  # noqa: E402
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from sva_gym.bench import _RANKED_Q, PROFILES, SUITES, search_dataset  # noqa: E402
-from sva_gym.dataset import ValueDataset  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, cached_search, suite_policy  # noqa: E402
+
+from sva_gym.bench import _RANKED_Q  # noqa: E402
 from sva_gym.evaluate import BestOfNArm, advantage_targets, collect_rollout_returns, evaluate_arms  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
-specs = {t.name: t for t in SUITES["metaworld"]}
 VAL = list(range(520, 536))
 for task in sys.argv[1].split(","):
-    sp = specs[task]
-    pol = metaworld_expert(task, sigma=sp.sigma, chunk=sp.chunk, noise=sp.noise, seed=0, bias=sp.bias,
-                           bias_weight=sp.bias_weight)
+    pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
     arms, info = [], {}
     for sims in (8, 24):
-        s = replace(PROFILES["quick"], num_simulations=sims)
-        cache = f"/tmp/ds12s{sims}_{task}"
-        if os.path.exists(cache + ".steps"):
-            ds = ValueDataset.load(cache)
-            steps = json.load(open(cache + ".steps"))
-        else:
-            ds, st = search_dataset(env, pol, list(range(12)), s, task=task)
-            steps = st["env_steps"]
-            ds.save(cache)
-            json.dump(steps, open(cache + ".steps", "w"))
+        s = replace(SEARCH, num_simulations=sims)
+        ds, steps = cached_search(env, pol, task, s, f"/tmp/ds12s{sims}_{task}")
         ds_mc, _ = collect_rollout_returns(
             env, pol, list(range(12)), num_candidates=s.num_candidates, rollouts_per_decision=sims,
             rollout_depth=s.rollout_depth, gamma=s.gamma, step_budget=steps, task=task)

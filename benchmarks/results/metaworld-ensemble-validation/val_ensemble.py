@@ -14,36 +14,20 @@ import sys
 import time
 import warnings
 
-import numpy as np
-
 warnings.filterwarnings("ignore")
-from sva_gym.adapters.experts import metaworld_expert  # noqa: E402
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from sva_gym.bench import _RANKED_Q, PROFILES, SUITES, search_dataset  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, suite_policy  # noqa: E402
+
+from sva_gym.bench import _RANKED_Q, search_dataset  # noqa: E402
 from sva_gym.dataset import ValueDataset  # noqa: E402
 from sva_gym.evaluate import BaseArm, BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
-
-class Pooled:
-    """Several fitted Q-models as one ensemble: mean and std over all their heads."""
-
-    def __init__(self, models):
-        self.models = models
-
-    def predict(self, obs, candidates):
-        h = np.concatenate([m.predict_heads(obs, candidates) for m in self.models], axis=0)
-        return h.mean(0), h.std(0)
-
-
-s = PROFILES["quick"]
-specs = {t.name: t for t in SUITES["metaworld"]}
+s = SEARCH
 VAL = list(range(520, 536))
 for task in sys.argv[1].split(","):
-    sp = specs[task]
-    pol = metaworld_expert(task, sigma=sp.sigma, chunk=sp.chunk, noise=sp.noise, seed=0, bias=sp.bias,
-                           bias_weight=sp.bias_weight)
+    pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
     cache = f"/tmp/ds12_{task}"

@@ -1,5 +1,36 @@
-"""Shared by the validation scripts here: several fitted Q-models pooled into one ensemble."""
+"""Shared by the validation scripts here: the suite's policy, a cached search, pooled Q-models."""
+import json
+import os
+
 import numpy as np
+from sva_gym.adapters.experts import metaworld_expert
+
+from sva_gym.bench import PROFILES, SUITES, search_dataset
+from sva_gym.dataset import ValueDataset
+
+# the search settings every script here ran with: 4 candidates, 8 simulations, depth 3, a search
+# at every 2nd decision, the policy's log_prob as the prior (profile "quick" at the time)
+SEARCH = PROFILES["quick-v4"]
+SPECS = {t.name: t for t in SUITES["metaworld"]}
+
+
+def suite_policy(task):
+    """The suite's bimodal expert for ``task`` (policy seed 0)."""
+    sp = SPECS[task]
+    return metaworld_expert(task, sigma=sp.sigma, chunk=sp.chunk, noise=sp.noise, seed=0, bias=sp.bias,
+                            bias_weight=sp.bias_weight)
+
+
+def cached_search(env, pol, task, settings, cache):
+    """Search seeds 0-11 with ``settings`` -> (dataset, env steps), kept in ``cache`` (+ ``.steps``)."""
+    if os.path.exists(cache + ".steps"):
+        with open(cache + ".steps") as f:
+            return ValueDataset.load(cache), json.load(f)
+    ds, st = search_dataset(env, pol, list(range(12)), settings, task=task)
+    ds.save(cache)
+    with open(cache + ".steps", "w") as f:
+        json.dump(st["env_steps"], f)
+    return ds, st["env_steps"]
 
 
 class Pooled:

@@ -9,7 +9,6 @@ with 3+ candidates, the mean within-state correlation of the MCTS advantage with
 log_prob, for this data and for the log_prob-prior data of val_budget.py.
 """
 import json
-import os
 import sys
 import time
 import warnings
@@ -18,11 +17,10 @@ from dataclasses import replace
 import numpy as np
 
 warnings.filterwarnings("ignore")
-from val_ensemble_lib import Pooled  # noqa: E402
-
-from sva_gym.adapters.experts import metaworld_expert  # noqa: E402
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from sva_gym.bench import _RANKED_Q, PROFILES, SUITES, search_dataset  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, cached_search, suite_policy  # noqa: E402
+
+from sva_gym.bench import _RANKED_Q  # noqa: E402
 from sva_gym.dataset import ValueDataset  # noqa: E402
 from sva_gym.evaluate import BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
@@ -42,24 +40,13 @@ def prior_corr(ds, pol):
     return float(np.mean(out))
 
 
-specs = {t.name: t for t in SUITES["metaworld"]}
 VAL = list(range(520, 536))
 for task in sys.argv[1].split(","):
-    sp = specs[task]
-    pol = metaworld_expert(task, sigma=sp.sigma, chunk=sp.chunk, noise=sp.noise, seed=0, bias=sp.bias,
-                           bias_weight=sp.bias_weight)
+    pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
-    s = replace(PROFILES["quick"], search_prior="uniform")
-    cache = f"/tmp/ds12s8uniform_{task}"
-    if os.path.exists(cache + ".steps"):
-        ds = ValueDataset.load(cache)
-        steps = json.load(open(cache + ".steps"))
-    else:
-        ds, st = search_dataset(env, pol, list(range(12)), s, task=task)
-        steps = st["env_steps"]
-        ds.save(cache)
-        json.dump(steps, open(cache + ".steps", "w"))
+    s = replace(SEARCH, search_prior="uniform")
+    ds, steps = cached_search(env, pol, task, s, f"/tmp/ds12s8uniform_{task}")
     old = ValueDataset.load(f"/tmp/ds12s8_{task}")
     info = {"samples": len(ds), "env_steps": steps, "corr_adv_logprob_uniform": prior_corr(ds, pol),
             "corr_adv_logprob_logprob": prior_corr(old, pol)}

@@ -10,7 +10,7 @@ from sva_gym.qmodel import QModel
 # usage: val.py task sigma noise K sims depth every epochs tag
 task, sigma, noise = sys.argv[1], float(sys.argv[2]), sys.argv[3]
 K, sims, depth, every, epochs = map(int, sys.argv[4:9]); tag = sys.argv[9]
-s = replace(PROFILES["quick"], num_candidates=K, num_simulations=sims, rollout_depth=depth,
+s = replace(PROFILES["quick-v2"], num_candidates=K, num_simulations=sims, rollout_depth=depth,
             search_every=every)
 np.random.seed(0); env = make_metaworld(task)
 pol = metaworld_expert(task, sigma=sigma, chunk=5, noise=noise, seed=0)
