@@ -76,6 +76,15 @@ class QModelConfig:
     num_threads: int = 1  # torch CPU threads while fitting/predicting; small MLPs run best on 1
 
 
+def check_loss_weights(rank_loss_weight: float, value_loss_weight: float) -> None:
+    """Both weights >= 0 and not both 0, or a ValueError naming them (QModel and the transformer)."""
+    if rank_loss_weight < 0 or value_loss_weight < 0 or rank_loss_weight == value_loss_weight == 0:
+        raise ValueError(
+            f"rank_loss_weight ({rank_loss_weight}) and value_loss_weight ({value_loss_weight}) "
+            "must be >= 0 and not both 0"
+        )
+
+
 class _threads:
     """Run torch with ``n`` CPU threads inside the block, then restore the previous count."""
 
@@ -182,12 +191,7 @@ class QModel:
             raise ValueError(f"num_heads must be >= 1, got {self.config.num_heads}")
         if self.config.members < 1:
             raise ValueError(f"members must be >= 1, got {self.config.members}")
-        c = self.config
-        if c.rank_loss_weight < 0 or c.value_loss_weight < 0 or c.rank_loss_weight == c.value_loss_weight == 0:
-            raise ValueError(
-                f"rank_loss_weight ({c.rank_loss_weight}) and value_loss_weight ({c.value_loss_weight}) "
-                "must be >= 0 and not both 0"
-            )
+        check_loss_weights(self.config.rank_loss_weight, self.config.value_loss_weight)
         self.progress = progress
         self.info: DatasetInfo | None = None
         self.net = None
@@ -285,14 +289,14 @@ class QModel:
             yv = torch.from_numpy(((val.targets() - t_mean) / t_std).astype(np.float32))
         else:
             xv = yv = None
+        from sva_gym.preference import preference_pairs
+
         visits = train.column("visits").astype(np.float32)
         sample_w = torch.from_numpy(
             visits / visits.mean() if cfg.weight_by_visits else np.ones(n, np.float32)
         )
         pairs = None
         if cfg.rank_loss_weight > 0:
-            from sva_gym.preference import preference_pairs
-
             found = preference_pairs(train, seed=cfg.seed)
             pairs = torch.from_numpy(found) if len(found) else None
         self.history = []
@@ -311,6 +315,8 @@ class QModel:
 
     def _fit_network(self, cfg: QModelConfig, x, y, xv, yv, sample_w, pairs, *, member: int):
         """Train one network (``cfg.members == 1``) on normalised inputs; appends to history."""
+        from sva_gym.preference import pairwise_loss
+
         torch = _torch()
         n = len(y)
         gen = torch.Generator().manual_seed(cfg.seed)
@@ -348,8 +354,7 @@ class QModel:
                 if pairs is not None:
                     pick = torch.randint(len(pairs), (len(idx),), generator=gen)
                     duel = net(x[pairs[pick].reshape(-1)]).reshape(len(idx), 2, -1)
-                    rank = torch.nn.functional.softplus(duel[:, 1] - duel[:, 0]).mean()
-                    loss = loss + cfg.rank_loss_weight * rank
+                    loss = loss + cfg.rank_loss_weight * pairwise_loss(duel[:, 0], duel[:, 1])
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:

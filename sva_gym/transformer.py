@@ -65,7 +65,7 @@ from sva_gym.action_tokens import (
 )
 from sva_gym.dataset import DatasetInfo, Sample, ValueDataset
 from sva_gym.errors import DatasetError, SvaError, require_package
-from sva_gym.qmodel import QModelConfig, _build_network, _threads, _torch
+from sva_gym.qmodel import QModelConfig, _build_network, _threads, _torch, check_loss_weights
 
 __all__ = [
     "BackboneMismatchError",
@@ -237,11 +237,7 @@ class TransformerQModel:
                 raise ValueError(f"unknown {name} {value!r}; expected one of {options}")
         if cfg.num_heads < 1:
             raise ValueError(f"num_heads must be >= 1, got {cfg.num_heads}")
-        if cfg.rank_loss_weight < 0 or cfg.value_loss_weight < 0 or cfg.rank_loss_weight == cfg.value_loss_weight == 0:
-            raise ValueError(
-                f"rank_loss_weight ({cfg.rank_loss_weight}) and value_loss_weight ({cfg.value_loss_weight}) "
-                "must be >= 0 and not both 0"
-            )
+        check_loss_weights(cfg.rank_loss_weight, cfg.value_loss_weight)
         cfg.model_path = str(_check_model_path(cfg.model_path))
         self.config = cfg
         self.progress = progress
@@ -495,10 +491,10 @@ class TransformerQModel:
         params = [p for p in self.net.parameters() if p.requires_grad]
         opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
         loss_fn = torch.nn.SmoothL1Loss(reduction="none")
+        from sva_gym.preference import pairwise_loss, preference_pairs
+
         pairs = None
         if cfg.rank_loss_weight > 0:
-            from sva_gym.preference import preference_pairs
-
             found = preference_pairs(train, seed=cfg.seed)
             pairs = torch.from_numpy(found) if len(found) else None
         from tqdm.auto import tqdm
@@ -527,8 +523,7 @@ class TransformerQModel:
                     pick = pairs[torch.randint(len(pairs), (len(idx),), generator=gen)].reshape(-1)
                     duel = self.net(*self._collate([seqs[i] for i in pick.tolist()], z[pick.numpy()]))
                     duel = duel.reshape(len(idx), 2, -1)
-                    loss = loss + cfg.rank_loss_weight * torch.nn.functional.softplus(
-                        duel[:, 1] - duel[:, 0]).mean()
+                    loss = loss + cfg.rank_loss_weight * pairwise_loss(duel[:, 0], duel[:, 1])
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:
