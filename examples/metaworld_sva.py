@@ -43,19 +43,23 @@ def main() -> None:
                               bias=args.bias, bias_weight=args.bias_weight)
     sva_gym.check_restore(env, strict=True)
 
-    # Search: MCTS over the expert's own samples fills a value dataset.
+    # Search: MCTS over the expert's own samples fills a value dataset. The prior is uniform:
+    # this policy is confident in its wrong mode, and with a few simulations PUCT would follow it.
     dataset = sva_gym.ValueDataset()
     wrapper = sva_gym.SearchWrapper(
         env, policy, num_candidates=args.num_candidates, num_simulations=args.num_simulations,
         rollout_depth=args.rollout_depth, gamma=0.99, c_puct=2.0, dataset=dataset, seed=0,
+        prior="uniform",
     )  # fmt: skip
     wrapper.collect(range(args.search_episodes), success="info", max_decisions=args.max_decisions)
     print(f"search: {len(dataset)} samples from {args.search_episodes} episodes")
 
     # Value: distil the search targets into a Q ensemble. Best-of-N only compares the
     # candidates of one state, so the Q-model learns per-state advantages with a ranking loss
-    # next to the regression, and keeps its heads small (a few thousand samples).
-    q = sva_gym.QModel(progress=False, epochs=20, head_hidden=128, rank_loss_weight=1.0, val_fraction=0.0)
+    # next to the regression, keeps its heads small (a few thousand samples) and pools five
+    # independently trained networks.
+    q = sva_gym.QModel(progress=False, members=5, epochs=20, head_hidden=128, rank_loss_weight=1.0,
+                       val_fraction=0.0)
     q.fit(advantage_targets(dataset))
 
     # Act: best-of-N with the Q-model, on held-out seeds, against the plain expert.
