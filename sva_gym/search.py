@@ -236,6 +236,7 @@ def run_mcts(
         raise ValueError(f"num_simulations must be >= 1, got {num_simulations}")
     if horizon is not None and horizon < 1:
         raise ValueError(f"horizon must be >= 1 decision or None, got {horizon}")
+    max_depth = math.inf if horizon is None else horizon  # edges a path may hold
     root = Tree.ROOT_INDEX
     if tree.num_nodes == 0:
         raise ValueError("the tree has no root; add one with tree.add_node(state, obs)")
@@ -339,7 +340,7 @@ def run_mcts(
                     value.append(math.nan)
                     total.append(0)
                     seen.append(0)
-                    if t.terminal or (horizon is not None and len(path) >= horizon):
+                    if t.terminal or len(path) >= max_depth:
                         leaf = 0.0  # past the horizon: the path's rewards alone, no expansion
                     else:
                         tree.expand(child, *callbacks.propose(t.state, t.obs))
@@ -354,7 +355,7 @@ def run_mcts(
                         tree.value[child] = leaf
                         value[child] = tree.value.item(child)
                     break
-                if terminal[node][a] or (horizon is not None and len(path) >= horizon):
+                if terminal[node][a] or len(path) >= max_depth:
                     leaf = 0.0
                     break
                 node = child

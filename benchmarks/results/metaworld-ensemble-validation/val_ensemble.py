@@ -9,17 +9,15 @@ scorer (seeds 0-2) and for the 5 Q-models pooled into one ensemble (their 25 hea
 std), with lambda_u 0 / 0.5 / 1 (lambda_p 0).
 """
 import json
-import os
 import sys
 import time
 import warnings
 
 warnings.filterwarnings("ignore")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import SEARCH, Pooled, suite_policy  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, cached_search, suite_policy  # noqa: E402
 
-from sva_gym.bench import _RANKED_Q, search_dataset  # noqa: E402
-from sva_gym.dataset import ValueDataset  # noqa: E402
+from sva_gym.bench import _RANKED_Q  # noqa: E402
 from sva_gym.evaluate import BaseArm, BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
@@ -30,12 +28,7 @@ for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
-    cache = f"/tmp/ds12_{task}"
-    if os.path.exists(cache):
-        ds = ValueDataset.load(cache)
-    else:
-        ds, _ = search_dataset(env, pol, list(range(12)), s, task=task)
-        ds.save(cache)
+    ds, _ = cached_search(env, pol, task, s, f"/tmp/ds12s8_{task}")  # the cache val_budget.py shares
     adv = advantage_targets(ds)
     qs = [QModel(**{**_RANKED_Q, "seed": k, "progress": False}).fit(adv) for k in range(5)]
     prefs = [PreferenceScorer(seed=k).fit(ds) for k in range(3)]
