@@ -264,6 +264,7 @@ class _Clock:
 
 def budget_run(sims: int, decisions: int) -> dict[str, float]:
     """Microseconds per simulation of each part of a CartPole search, by exclusive wall time."""
+    import sva_gym.callbacks as callbacks_mod
     import sva_gym.dataset as dataset_mod
     import sva_gym.search as search_mod
     import sva_gym.snapshot as snapshot_mod
@@ -274,11 +275,12 @@ def budget_run(sims: int, decisions: int) -> dict[str, float]:
     clock = _Clock()
     saved = []
     targets = [
-        (wrapper_mod, "snapshot", "snapshot"), (wrapper_mod, "restore", "restore"),
+        (wrapper_mod, "snapshot", "snapshot"), (wrapper_mod, "restore", "restore"),  # the root
+        (callbacks_mod, "snapshot", "snapshot"), (callbacks_mod, "restore", "restore"),  # every node
         (wrapper_mod, "run_mcts", "tree walk + backup (run_mcts itself)"),
-        (wrapper_mod._EnvCallbacks, "transition", "transition bookkeeping"),
-        (wrapper_mod._EnvCallbacks, "propose", "propose bookkeeping (unique, priors)"),
-        (wrapper_mod._EnvCallbacks, "evaluate", "rollout loop bookkeeping"),
+        (callbacks_mod._EnvCallbacks, "transition", "transition bookkeeping"),
+        (callbacks_mod._EnvCallbacks, "propose", "propose bookkeeping (unique, priors)"),
+        (callbacks_mod._EnvCallbacks, "evaluate", "rollout loop bookkeeping"),
         (wrapper_mod.SearchWrapper, "_samples", "samples (Sample per edge)"),
         (dataset_mod.ValueDataset, "extend", "dataset.extend checks"),
         (tree_mod.Tree, "add_node", "tree add_node + expand"), (tree_mod.Tree, "expand", "tree add_node + expand"),
