@@ -43,29 +43,34 @@ bootstrap terms.
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import inspect
-import json
 import math
 import os
 from collections import Counter
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sva_gym.action_tokens import (
-    ACTION_END,
-    ACTION_START,
-    ActionTokenizer,
-    action_token_names,
-    discrete_action_text,
+from sva_gym.action_tokens import ACTION_END, ACTION_START, ActionTokenizer, action_token_names
+from sva_gym.dataset import DatasetInfo, ValueDataset
+from sva_gym.errors import DatasetError
+from sva_gym.hf_backbone import (
+    _ENCODER_TYPES,
+    DECODER_TARGETS,  # noqa: F401  (re-exported)
+    ENCODER_TARGETS,  # noqa: F401  (re-exported)
+    BackboneMismatchError,
+    _check_model_path,
+    _load_tokenizer,
+    _peft,
+    _transformers,
+    backbone_hash,
+    lora_targets,
 )
-from sva_gym.dataset import DatasetInfo, Sample, ValueDataset
-from sva_gym.errors import DatasetError, SvaError, require_package
+from sva_gym.prompts import OBS_TOKEN, VALUE_TOKEN, TransformerPrompts
 from sva_gym.qmodel import QModelConfig, _build_network, _threads, _torch, check_loss_weights
+from sva_gym.transformer_storage import FORMAT, FORMAT_VERSION, TransformerStorage  # noqa: F401  (re-exported)
 
 __all__ = [
     "BackboneMismatchError",
@@ -74,20 +79,6 @@ __all__ = [
     "backbone_hash",
     "lora_targets",
 ]
-
-FORMAT = "sva-gym/transformer-qmodel"
-FORMAT_VERSION = 1
-VALUE_TOKEN, OBS_TOKEN = "<VALUE>", "<OBS>"
-_WEIGHT_SUFFIXES = (".safetensors", ".bin", ".pt", ".pth")
-
-ENCODER_TARGETS = ("query", "key", "value", "output.dense", "intermediate.dense")
-_ENCODER_TYPES = {"albert", "bert", "camembert", "deberta", "deberta-v2", "distilbert", "electra",
-                  "mpnet", "roberta", "xlm-roberta"}
-DECODER_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
-
-
-class BackboneMismatchError(SvaError, ValueError):
-    """The backbone found at load time is not the one the adapters were trained on."""
 
 
 @dataclass
@@ -125,84 +116,7 @@ class TransformerQConfig:
     num_threads: int = 1
 
 
-def _transformers():
-    return require_package("transformers", extra="llm")
-
-
-def _peft():
-    return require_package("peft", extra="llm")
-
-
-def _check_model_path(model_path: str | os.PathLike | None) -> Path:
-    if not model_path:
-        raise ValueError(
-            "a transformer Q-model needs model_path=, a local directory holding config.json, "
-            "the weights and the tokenizer (nothing is downloaded)"
-        )
-    path = Path(model_path).expanduser()
-    if not path.is_dir() or not (path / "config.json").is_file():
-        raise FileNotFoundError(
-            f"no local Hugging Face model at {path} (expected a directory with config.json); "
-            "pass the directory of a downloaded or saved model, hub ids are not fetched"
-        )
-    return path.resolve()
-
-
-@functools.lru_cache(maxsize=16)
-def _hash_files(files: tuple[tuple[str, int, int], ...]) -> str:
-    h = hashlib.sha256()
-    for name, _, _ in files:
-        h.update(Path(name).name.encode())
-        with open(name, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
-
-
-def backbone_hash(model_path: str | os.PathLike) -> str:
-    """SHA-256 over the weight files (``*.safetensors``, ``*.bin``, ...) of a model directory."""
-    path = _check_model_path(model_path)
-    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix in _WEIGHT_SUFFIXES)
-    if not files:
-        raise FileNotFoundError(f"no weight files ({', '.join(_WEIGHT_SUFFIXES)}) in {path}")
-    return _hash_files(tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in files))
-
-
-def _load_tokenizer(path: Path):
-    """The tokenizer of a model directory; its ``tokenizer_class`` wins over the model type.
-
-    (transformers 5 picks the tokenizer of the model type, e.g. Qwen2Tokenizer
-    for a Qwen2 config, even when ``tokenizer_config.json`` names another.)
-    """
-    tf = _transformers()
-    conf = path / "tokenizer_config.json"
-    name = json.loads(conf.read_text()).get("tokenizer_class") if conf.is_file() else None
-    cls = getattr(tf, name, None) if isinstance(name, str) else None
-    return (cls or tf.AutoTokenizer).from_pretrained(path, local_files_only=True)
-
-
-def lora_targets(model: Any) -> list[str]:
-    """LoRA target module names for ``model``: attention and MLP projections of its family.
-
-    Raises:
-        ValueError: for an architecture with neither naming scheme; pass
-            ``lora_target_modules=`` then.
-    """
-    torch = _torch()
-    linear = {n.rsplit(".", 1)[-1] for n, m in model.named_modules() if isinstance(m, torch.nn.Linear)}
-    names = {n for n, m in model.named_modules() if isinstance(m, torch.nn.Linear)}
-    if "q_proj" in linear:
-        return [t for t in DECODER_TARGETS if t in linear]
-    if "query" in linear:
-        return [t for t in ENCODER_TARGETS if any(n.endswith("." + t) for n in names)]
-    raise ValueError(
-        f"cannot choose LoRA targets for {type(model).__name__}: its Linear layers are named "
-        f"{sorted(linear)[:8]}; expected q_proj/... (decoder) or query/key/value (encoder); "
-        "pass lora_target_modules=(...)"
-    )
-
-
-class TransformerQModel:
+class TransformerQModel(TransformerPrompts, TransformerStorage):
     """An ensemble Q-model on a frozen pretrained transformer with LoRA adapters.
 
     >>> q = TransformerQModel(model_path="path/to/MiniLM", epochs=1)  # doctest: +SKIP
@@ -251,11 +165,6 @@ class TransformerQModel:
         self._text_cache: dict[str, tuple[int, ...]] = {}
 
     # -- network ------------------------------------------------------------------------
-    def _uses_fast(self) -> bool:
-        if self.config.action_encoding == "auto":
-            return self.info.discrete_n is None and len(self.info.action_shape) > 0
-        return self.config.action_encoding == "fast"
-
     def _build(self) -> None:
         """Backbone + LoRA + new embeddings + heads, for ``self.info`` and ``self.norm``."""
         torch = _torch()
@@ -353,80 +262,6 @@ class TransformerQModel:
     def _trainable_state(self) -> dict[str, Any]:
         return {n: p.detach().cpu().clone() for n, p in self.net.named_parameters()
                 if p.requires_grad}  # fmt: skip
-
-    # -- prompts --------------------------------------------------------------------------
-    def _text_ids(self, text: str) -> list[int]:
-        ids = self._text_cache.get(text)
-        if ids is None:  # a few short fixed strings per model: labels, instructions, numbers
-            ids = self._text_cache[text] = tuple(
-                self.tokenizer(text, add_special_tokens=False)["input_ids"])
-        return list(ids)
-
-    def _action_ids(self, actions: np.ndarray) -> list[list[int]]:
-        """Token ids of ``[N, *action_shape]`` actions, each wrapped in ``<ACT> .. </ACT>``."""
-        start, end = self.new_tokens[ACTION_START], self.new_tokens[ACTION_END]
-        if self._uses_fast():
-            codes = self.action_tokenizer.encode(actions) + self.new_tokens["<ACT_0>"]
-            return [[start, *row.tolist(), end] for row in codes]
-        if self.info.discrete_n is not None:
-            return [[start, *self._text_ids(discrete_action_text(a)), end] for a in actions]
-        flat = np.asarray(actions, np.float64).reshape(len(actions), -1)
-        return [[start, *self._text_ids(" ".join(f"{v:.2f}" for v in a)), end] for a in flat]
-
-    def _obs_z(self, obs: np.ndarray) -> np.ndarray:
-        """``[N, kept]`` normalised observations (constant dimensions dropped)."""
-        flat = obs.reshape(len(obs), -1)
-        z = (flat - self.norm["obs_mean"]) / self.norm["obs_std"]
-        return z[:, self.norm["obs_keep"]].astype(np.float32)
-
-    def _prefix_ids(self, obs_z: np.ndarray, instruction: str | None,
-                    history: np.ndarray | None) -> list[int]:  # fmt: skip
-        tok = self.tokenizer
-        ids = [tok.cls_token_id] if tok.cls_token_id is not None else (
-            [tok.bos_token_id] if tok.bos_token_id is not None else [])  # fmt: skip
-        if instruction:
-            ids += self._text_ids(f"task: {instruction}")
-        ids += self._text_ids("observation:")
-        if self.config.obs_encoding == "embed":
-            ids += [self.new_tokens[OBS_TOKEN]] * self.config.obs_tokens
-        else:
-            ints = np.clip(np.rint(10 * obs_z), -99, 99).astype(int)
-            ids += list(tok(" ".join(map(str, ints)), add_special_tokens=False)["input_ids"])
-        k = self.config.history_len
-        if k > 0:
-            ids += self._text_ids("history:")
-            if history is not None and len(history):
-                h = np.asarray(history, np.float64)[-k:]
-                for row in self._action_ids(h.reshape(len(h), *self.info.action_shape)):
-                    ids += row
-        ids += self._text_ids("action:")
-        return ids
-
-    def _sample_ids(self, s: Sample, obs_z: np.ndarray) -> list[int]:
-        prefix = self._prefix_ids(obs_z, s.instruction, s.history)
-        return prefix + self._action_ids(np.asarray(s.action, np.float64)[None])[0] + [
-            self.new_tokens[VALUE_TOKEN]]  # fmt: skip
-
-    def _check_length(self, length: int) -> None:
-        if self.max_length is not None and length > self.max_length:
-            raise ValueError(
-                f"a prompt of {length} tokens exceeds the backbone's {self.max_length} positions; "
-                "use obs_encoding='embed', a shorter history_len or a shorter instruction"
-            )
-
-    def _collate(self, seqs: list[list[int]], obs_z: np.ndarray):
-        torch = _torch()
-        length = max(map(len, seqs))
-        self._check_length(length)
-        pad = self.tokenizer.pad_token_id or 0
-        ids = torch.full((len(seqs), length), pad, dtype=torch.long)
-        mask = torch.zeros((len(seqs), length), dtype=torch.long)
-        for i, s in enumerate(seqs):
-            ids[i, : len(s)] = torch.tensor(s)
-            mask[i, : len(s)] = 1
-        value_pos = torch.tensor([len(s) - 1 for s in seqs])
-        dev = self.config.device
-        return ids.to(dev), mask.to(dev), value_pos.to(dev), torch.from_numpy(obs_z).to(dev)
 
     # -- training -----------------------------------------------------------------------
     def fit(self, dataset: ValueDataset, val_dataset: ValueDataset | None = None) -> TransformerQModel:
@@ -651,99 +486,6 @@ class TransformerQModel:
                 out.append(self.net(*self._collate(seqs[sl], z[sl])))
         h = self._denorm(torch.cat(out))
         return h.mean(0), h.std(0)
-
-    # -- storage --------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write adapters, heads, new embeddings and normalisation (not the backbone) to one file.
-
-        The backbone is recorded by path and SHA-256 of its weight files.
-        """
-        torch = _torch()
-        self._require_fitted()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        cfg = asdict(self.config)
-        if cfg["lora_target_modules"] is not None:
-            cfg["lora_target_modules"] = list(cfg["lora_target_modules"])
-        payload = {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
-            "config": cfg,
-            "backbone": {"path": self.config.model_path, "sha256": backbone_hash(self.config.model_path)},
-            "info": self.info.to_json(),
-            "instruction": self.instruction,
-            "action_tokenizer": self.action_tokenizer.state() if self.action_tokenizer else None,
-            "norm": {k: torch.from_numpy(np.asarray(v)) for k, v in self.norm.items()},
-            "state_dict": self._trainable_state(),
-            "history": self.history,
-        }
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-        return path
-
-    @classmethod
-    def load(cls, path: str | os.PathLike, *, model_path: str | os.PathLike | None = None,
-             progress: bool = True) -> TransformerQModel:  # fmt: skip
-        """Read a model written by :meth:`save` onto its backbone.
-
-        Args:
-            path: the saved file.
-            model_path: the backbone directory, if it moved (its weights must hash the same).
-
-        Raises:
-            FileNotFoundError: no file at ``path``, or the backbone directory is missing.
-            BackboneMismatchError: the backbone's weights differ from the recorded ones.
-        """
-        torch = _torch()
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no TransformerQModel file at {path}")
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-            raise DatasetError(f"{path} is not an sva-gym TransformerQModel file")
-        return cls._from_payload(payload, path, model_path=model_path, progress=progress)
-
-    @classmethod
-    def _from_payload(cls, payload: dict, path: Path, *, model_path=None,
-                      progress: bool = True) -> TransformerQModel:  # fmt: skip
-        if payload.get("version") != FORMAT_VERSION:
-            raise DatasetError(
-                f"{path}: TransformerQModel format version {payload.get('version')}, this sva-gym "
-                f"reads {FORMAT_VERSION}"
-            )
-        recorded = payload["backbone"]
-        where = Path(model_path) if model_path is not None else Path(recorded["path"])
-        if not (where / "config.json").is_file():
-            raise FileNotFoundError(
-                f"the backbone of {path} is not at {where} (recorded path {recorded['path']}); "
-                "pass model_path= with the directory of the same model"
-            )
-        digest = backbone_hash(where)
-        if digest != recorded["sha256"]:
-            raise BackboneMismatchError(
-                f"the backbone at {where} has weights sha256 {digest[:12]}..., but {path} was "
-                f"trained on {recorded['sha256'][:12]}... ({recorded['path']}); load it onto "
-                "the same backbone"
-            )
-        cfg = dict(payload["config"], model_path=str(where))
-        model = cls(progress=progress, **cfg)
-        model.info = DatasetInfo.from_json(payload["info"])
-        model.instruction = payload.get("instruction")
-        model.norm = {k: v.numpy() for k, v in payload["norm"].items()}
-        if payload.get("action_tokenizer"):
-            model.action_tokenizer = ActionTokenizer.from_state(payload["action_tokenizer"])
-        model._build()
-        missing, unexpected = model.net.load_state_dict(payload["state_dict"], strict=False)
-        trainable = {n for n, p in model.net.named_parameters() if p.requires_grad}
-        if unexpected or trainable - set(payload["state_dict"]):
-            raise DatasetError(
-                f"{path}: weights do not fit this architecture (unexpected {unexpected[:3]}, "
-                f"missing {sorted(trainable - set(payload['state_dict']))[:3]})"
-            )
-        model.net.eval()
-        model.history = payload.get("history", [])
-        return model
 
     def __repr__(self) -> str:
         state = f"fitted on {self.info}" if self.net is not None else "not fitted"
