@@ -1,0 +1,92 @@
+"""Why SVA and the preference baseline tie: how each ranks held-back states. No simulator runs.
+
+    python val_agreement.py OUT.jsonl
+
+Per task: the cached search of val_prior.py (search seeds 0-11, quick-profile settings,
+uniform prior; searched again if the cache in /tmp is missing). Every scorer is fitted on
+the episodes of seeds 0-8 and compared on the root states of seeds 9-11 (4 candidates each,
+MCTS targets from 8 simulations):
+
+* ``picks_best``: the share of those states where the scorer's top candidate is the one with
+  the highest MCTS target (chance: ~0.25);
+* ``pair_acc``: the within-state pairwise accuracy over every state of seeds 9-11;
+* ``same_pick``: how often SVA's Q and the preference scorer choose the same candidate.
+
+Scorers: ``sva`` (the quick profile's Q: 5 pooled networks, regression + rank loss, centred
+targets, as val_prior.py fits it), ``pref`` (PreferenceScorer, its defaults, as the benchmark
+fits it), ``pref5`` (5 preference scorers averaged), and SVA variants: ``sva_rank3`` (rank
+loss weight 3), ``sva_raw`` (uncentred targets), ``sva_visits`` (loss weighted by visits),
+``sva_epochs40``. Targets of 8 simulations are noisy: "best" is the best estimate.
+"""
+import json
+import sys
+import time
+import warnings
+from dataclasses import replace
+
+import numpy as np
+
+warnings.filterwarnings("ignore")
+from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
+from val_ensemble_lib import SEARCH, SPECS, Pooled, cached_search, suite_policy  # noqa: E402
+
+from sva_gym.bench import _RANKED_Q  # noqa: E402
+from sva_gym.evaluate import advantage_targets  # noqa: E402
+from sva_gym.preference import PreferenceScorer  # noqa: E402
+from sva_gym.qmodel import QModel  # noqa: E402
+from sva_gym.targets import pairwise_accuracy, state_groups  # noqa: E402
+
+TRAIN, TEST = set(range(9)), set(range(9, 12))
+SVA = {"sva": ({}, True), "sva_rank3": ({"rank_loss_weight": 3.0}, True), "sva_raw": ({}, False),
+       "sva_visits": ({"weight_by_visits": True}, True), "sva_epochs40": ({"epochs": 40}, True)}
+
+
+class Mean:
+    """Several scorers as one: the mean of their scores."""
+
+    def __init__(self, models):
+        self.models = models
+
+    def predict(self, obs, candidates):
+        return np.mean([m.predict(obs, candidates)[0] for m in self.models], axis=0), None
+
+
+def root_states(ds):
+    """(obs, candidates [A, ...], targets [A]) of every root state with 2+ targets."""
+    tg = ds.targets()
+    return [(np.asarray(ds[idx[0]].obs), np.stack([ds[i].action for i in idx]), tg[idx])
+            for idx in state_groups(ds) if len(idx) >= 2 and ds[idx[0]].depth == 0]
+
+
+def fit(name, train):
+    if name == "pref":
+        return PreferenceScorer().fit(train)
+    if name == "pref5":
+        return Mean([PreferenceScorer(seed=k).fit(train) for k in range(5)])
+    over, centred = SVA[name]
+    data = advantage_targets(train) if centred else train
+    return Pooled([QModel(**{**_RANKED_Q, **over, "seed": k, "progress": False}).fit(data) for k in range(5)])
+
+
+for task in SPECS:
+    t0 = time.time()
+    pol = suite_policy(task)
+    ds, _ = cached_search(make_metaworld(task), pol, task, replace(SEARCH, search_prior="uniform"),
+                          f"/tmp/ds12s8uniform_{task}")
+    train, test = ds.filter(lambda s: s.seed in TRAIN), ds.filter(lambda s: s.seed in TEST)
+    states = root_states(test)
+    row = {"task": task, "train_samples": len(train), "test_root_states": len(states),
+           "chance_picks_best": round(float(np.mean([np.mean(t == t.max()) for _, _, t in states])), 3)}
+    picks = {}
+    for name in ("sva", "pref", "pref5", *[k for k in SVA if k != "sva"]):
+        scorer = fit(name, train)
+        picks[name] = [int(np.argmax(np.asarray(scorer.predict(o, c)[0]))) for o, c, _ in states]
+        acc, pairs = pairwise_accuracy(scorer, test)
+        row[name] = {"picks_best": round(float(np.mean([t[a] == t.max() for a, (_, _, t) in
+                                                         zip(picks[name], states, strict=True)])), 3),
+                     "pair_acc": round(acc, 3), "pairs": pairs}
+    row["same_pick"] = round(float(np.mean(np.array(picks["sva"]) == np.array(picks["pref"]))), 3)
+    row["seconds"] = round(time.time() - t0)
+    print(json.dumps(row), flush=True)
+    with open(sys.argv[1], "a") as f:
+        f.write(json.dumps(row) + "\n")
