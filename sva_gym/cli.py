@@ -303,6 +303,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     over = {}
     if args.seeds is not None:
         over["seeds"] = tuple(args.seeds)
+    if args.max_decisions is not None:
+        if args.max_decisions < 1:
+            raise ValueError(f"--max-decisions must be >= 1, got {args.max_decisions}")
+        over["max_decisions"] = args.max_decisions
     args.out = args.out or f"benchmarks/results/{args.suite}-{args.profile}"
     report = run_suite(args.suite, args.profile, args.out, jobs=args.jobs,
                        tasks=args.tasks.split(",") if args.tasks else None, **over)
@@ -476,6 +480,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--jobs", type=int, default=1, help="tasks run in parallel processes")
     b.add_argument("--tasks", help="comma-separated subset of the suite's tasks")
     b.add_argument("--seeds", type=parse_seeds, default=None, help="override the profile's seeds")
+    b.add_argument("--max-decisions", type=int, default=None,
+                   help="cap every episode at this many decisions (a quick run of a profile's whole "
+                        "pipeline; the results then say little)")
     b.set_defaults(fn=_cmd_bench)
 
     k = sub.add_parser("passk", help="pass@k of the frozen policy")

@@ -339,6 +339,8 @@ def test_cli_errors(capsys):
     assert "needs --out DIR" in capsys.readouterr().err
     assert main(["bench", "nosuch", "--out", "x"]) == 2
     assert "unknown suite 'nosuch'" in capsys.readouterr().err
+    assert main(["bench", "metaworld", "--max-decisions", "0", "--out", "x"]) == 2
+    assert "--max-decisions must be >= 1, got 0" in capsys.readouterr().err
 
 
 def test_centred_q_scores_offsets_from_the_state_mean():
