@@ -233,7 +233,7 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
     from sva_gym.dataset import ValueDataset
     from sva_gym.errors import EnvError
     from sva_gym.rollout import Episode, success_fn
-    from sva_gym.wrapper import SearchWrapper
+    from sva_gym.wrapper import SearchWrapper, _search_episode
 
     t0, c0 = time.perf_counter(), time.process_time()
     s = job.settings
@@ -257,27 +257,17 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
         wrapper.reset(seed=job.seed)
         report = _progress_writer(
             None if progress_dir is None else str(Path(progress_dir, job.name)), wrapper)
-        ret, length, decisions, info_success = 0.0, 0, 0, False
-        terminated = truncated = False
+        ep = Episode(job.seed, False, 0.0, 0, 0, False, False, {"info_success": False})
         try:
-            while not (terminated or truncated):
-                if s.max_decisions is not None and decisions >= s.max_decisions:
-                    break
-                _, (_, r, terminated, truncated, info) = wrapper.search_step()
-                ret += r
-                length += info["chunk_steps"]
-                decisions += 1
-                info_success = info_success or info["chunk_success"]
-                report(decisions)
+            _search_episode(wrapper, ep, s.max_decisions, report)
         except EnvError as exc:
             out.status = "env_failed"
             out.error = str(exc)
-            log.append(f"episode stopped at decision {decisions}: {exc}")
-        ep = Episode(job.seed, False, ret, length, decisions, terminated, truncated,
-                     {"info_success": info_success})
+            log.append(f"episode stopped at decision {ep.decisions}: {exc}")
         ep.success = bool(success_fn(s.success)(ep))
-        out.episode = {"seed": job.seed, "success": ep.success, "return": ret, "length": length,
-                       "decisions": decisions, "terminated": terminated, "truncated": truncated}
+        out.episode = {"seed": job.seed, "success": ep.success, "return": ep.episode_return,
+                       "length": ep.length, "decisions": ep.decisions, "terminated": ep.terminated,
+                       "truncated": ep.truncated}
         out.samples = list(wrapper.dataset)
         out.info = wrapper.dataset.info
         log.append(f"episode: {json.dumps(out.episode)}; {len(out.samples)} samples")

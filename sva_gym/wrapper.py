@@ -460,6 +460,29 @@ class SearchWrapper(gym.Wrapper):
                        progress=progress)
 
 
+def _search_episode(wrapper: SearchWrapper, ep: Episode, max_decisions: int | None = None,
+                    on_decision: Callable[[int], None] | None = None) -> Episode:
+    """Search and step ``wrapper`` (already reset) until its episode ends, counting into ``ep``.
+
+    Each decision adds the chunk's return, env steps and success flag to
+    ``ep.episode_return``, ``ep.length`` and ``ep.extra["info_success"]``, counts
+    ``ep.decisions`` and calls ``on_decision(decisions)``; it stops at termination,
+    truncation or ``max_decisions``. ``ep`` holds the counts so far when a step
+    raises. ``ep.success`` is the caller's to decide.
+    """
+    while not (ep.terminated or ep.truncated):
+        if max_decisions is not None and ep.decisions >= max_decisions:
+            break
+        _, (_, r, ep.terminated, ep.truncated, info) = wrapper.search_step()
+        ep.episode_return += r
+        ep.length += info["chunk_steps"]
+        ep.decisions += 1
+        ep.extra["info_success"] = ep.extra["info_success"] or info["chunk_success"]
+        if on_decision is not None:
+            on_decision(ep.decisions)
+    return ep
+
+
 def collect(
     wrapper: SearchWrapper,
     seeds: Iterable[int],
@@ -492,18 +515,9 @@ def collect(
     for seed in bar:
         wrapper.reset(seed=int(seed))
         start = len(wrapper.dataset)
-        ret, length, decisions, info_success = 0.0, 0, 0, False
-        terminated = truncated = False
-        while not (terminated or truncated):
-            if max_decisions is not None and decisions >= max_decisions:
-                break
-            _, (_, r, terminated, truncated, info) = wrapper.search_step()
-            ret += r
-            length += info["chunk_steps"]
-            decisions += 1
-            info_success = info_success or info["chunk_success"]
-        ep = Episode(int(seed), False, ret, length, decisions, terminated, truncated,
-                     {"info_success": info_success, "samples": len(wrapper.dataset) - start})
+        ep = Episode(int(seed), False, 0.0, 0, 0, False, False, {"info_success": False})
+        _search_episode(wrapper, ep, max_decisions)
+        ep.extra["samples"] = len(wrapper.dataset) - start
         ep.success = bool(is_success(ep))
         if out is not None and len(wrapper.dataset) > start:
             if writer is None:
