@@ -1,9 +1,10 @@
 """Why SVA and the preference baseline tie: how each ranks held-back states. No simulator runs.
 
-    python val_agreement.py OUT.jsonl
+    python val_agreement.py OUT.jsonl [DATA]
 
 Per task: the cached search of val_prior.py (search seeds 0-11, quick-profile settings,
-uniform prior; searched again if the cache in /tmp is missing). Every scorer is fitted on
+uniform prior; searched again if the cache in /tmp is missing), or with DATA ``s8`` / ``s24``
+the log_prob-prior searches of val_budget.py at 8 / 24 simulations. Every scorer is fitted on
 the episodes of seeds 0-8 and compared on the root states of seeds 9-11 (4 candidates each,
 MCTS targets from 8 simulations):
 
@@ -37,6 +38,8 @@ from sva_gym.qmodel import QModel  # noqa: E402
 from sva_gym.targets import pairwise_accuracy, state_groups  # noqa: E402
 
 TRAIN, TEST = set(range(9)), set(range(9, 12))
+DATA = {"s8uniform": replace(SEARCH, search_prior="uniform"), "s8": SEARCH,
+        "s24": replace(SEARCH, num_simulations=24)}
 SVA = {"sva": ({}, True), "sva_rank3": ({"rank_loss_weight": 3.0}, True), "sva_raw": ({}, False),
        "sva_visits": ({"weight_by_visits": True}, True), "sva_epochs40": ({"epochs": 40}, True)}
 
@@ -68,14 +71,14 @@ def fit(name, train):
     return Pooled([QModel(**{**_RANKED_Q, **over, "seed": k, "progress": False}).fit(data) for k in range(5)])
 
 
+data = sys.argv[2] if len(sys.argv) > 2 else "s8uniform"
 for task in SPECS:
     t0 = time.time()
     pol = suite_policy(task)
-    ds, _ = cached_search(make_metaworld(task), pol, task, replace(SEARCH, search_prior="uniform"),
-                          f"/tmp/ds12s8uniform_{task}")
+    ds, _ = cached_search(make_metaworld(task), pol, task, DATA[data], f"/tmp/ds12{data}_{task}")
     train, test = ds.filter(lambda s: s.seed in TRAIN), ds.filter(lambda s: s.seed in TEST)
     states = root_states(test)
-    row = {"task": task, "train_samples": len(train), "test_root_states": len(states),
+    row = {"task": task, "data": data, "train_samples": len(train), "test_root_states": len(states),
            "chance_picks_best": round(float(np.mean([np.mean(t == t.max()) for _, _, t in states])), 3)}
     picks = {}
     for name in ("sva", "pref", "pref5", *[k for k in SVA if k != "sva"]):
