@@ -9,6 +9,10 @@ chunks; Acrobot; MountainCar with uniform priors), fixed seeds. Each line is the
 number of samples and a SHA-256 over every sample field, every search result
 (chosen index and action, Q-values, visits, priors, tree size), the real
 episode's observations and rewards, and the env-step and policy-call counts.
+
+It hashes the ``sva_gym`` that Python imports (printed on stderr): the installed one,
+whatever the current folder. To compare two checkouts, run each with
+``PYTHONPATH=<checkout>``.
 """
 
 from __future__ import annotations
@@ -69,5 +73,7 @@ CASES = {
 }
 
 if __name__ == "__main__":
+    # the script's own folder, not the current one, goes first on sys.path: say which code is hashed
+    print(f"# sva_gym from {Path(sva_gym.__file__).resolve().parent}", file=sys.stderr)
     for name, case in CASES.items():
         print(name, *fingerprint(*case))
