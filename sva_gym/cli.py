@@ -344,6 +344,21 @@ def _cmd_passk(args: argparse.Namespace) -> int:
     return 0
 
 
+def _search_args(p: argparse.ArgumentParser, *, candidates: int, simulations: int, depth: int) -> None:
+    """The search's settings, shared by ``sva search`` and the evaluation commands (their defaults differ)."""
+    p.add_argument("--num-candidates", type=int, default=candidates, help="search candidates")
+    p.add_argument("--num-simulations", type=int, default=simulations)
+    p.add_argument("--rollout-depth", type=int, default=depth)
+    p.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
+                   help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
+                   "decisions from the search root (fair with dense rewards of one sign)")
+    p.add_argument("--prior", choices=("auto", "log_prob", "frequency", "uniform"), default="auto",
+                   help="the search's prior: the policy's log_prob if it has one ('auto'), "
+                   "candidate frequency, or uniform (for a policy sure of the wrong action)")
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--c-puct", type=float, default=2.0)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sva", description="Search, Value, Act for frozen policies.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -371,17 +386,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--seeds", type=parse_seeds, required=True, help="e.g. 0:30")
     s.add_argument("--out", required=True,
                    help="dataset directory: one shard per job; rerun the same command to resume")
-    s.add_argument("--num-candidates", type=int, default=16)
-    s.add_argument("--num-simulations", type=int, default=32)
-    s.add_argument("--rollout-depth", type=int, default=10)
-    s.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
-                   help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
-                   "decisions from the search root (fair with dense rewards of one sign)")
-    s.add_argument("--prior", choices=("auto", "log_prob", "frequency", "uniform"), default="auto",
-                   help="the search's prior: the policy's log_prob if it has one ('auto'), "
-                   "candidate frequency, or uniform (for a policy sure of the wrong action)")
-    s.add_argument("--gamma", type=float, default=0.99)
-    s.add_argument("--c-puct", type=float, default=2.0)
+    _search_args(s, candidates=16, simulations=32, depth=10)
     s.add_argument("--max-decisions", type=int, default=None)
     s.add_argument("--workers", type=int, default=1,
                    help="parallel workers, one job (task, seed) each at a time; 0 = in this process")
@@ -423,17 +428,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="seeds for the lambda sweep (never held-out seeds)")
         sp.add_argument("--out", default=None, help="directory for tables, JSON and plots")
         sp.add_argument("--task", help="task name in tables (default: --env)")
-        sp.add_argument("--num-candidates", type=int, default=8, help="search candidates")
-        sp.add_argument("--num-simulations", type=int, default=8)
-        sp.add_argument("--rollout-depth", type=int, default=3)
-        sp.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
-                        help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
-                        "decisions from the search root (fair with dense rewards of one sign)")
-        sp.add_argument("--prior", choices=("auto", "log_prob", "frequency", "uniform"), default="auto",
-                        help="the search's prior: the policy's log_prob if it has one ('auto'), "
-                        "candidate frequency, or uniform (for a policy sure of the wrong action)")
-        sp.add_argument("--gamma", type=float, default=0.99)
-        sp.add_argument("--c-puct", type=float, default=2.0)
+        _search_args(sp, candidates=8, simulations=8, depth=3)
         sp.add_argument("--max-decisions", type=int, default=None)
         sp.add_argument("--n", type=int, default=16, help="act-time candidates N")
         sp.add_argument("--lambda-u", type=float, default=0.1)
