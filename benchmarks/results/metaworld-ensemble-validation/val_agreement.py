@@ -1,6 +1,6 @@
 """Why SVA and the preference baseline tie: how each ranks held-back states. No simulator runs.
 
-    python val_agreement.py OUT.jsonl [DATA]
+    python val_agreement.py OUT.jsonl [DATA [SCORERS]]
 
 Per task: the cached search of val_prior.py (search seeds 0-11, quick-profile settings,
 uniform prior; searched again if the cache in /tmp is missing), or with DATA ``s8`` / ``s24``
@@ -11,13 +11,16 @@ MCTS targets from 8 simulations):
 * ``picks_best``: the share of those states where the scorer's top candidate is the one with
   the highest MCTS target (chance: ~0.25);
 * ``pair_acc``: the within-state pairwise accuracy over every state of seeds 9-11;
-* ``same_pick``: how often SVA's Q and the preference scorer choose the same candidate.
+* ``same_pick``: how often SVA's Q and the preference scorer choose the same candidate, and
+  ``sva_only_best`` / ``pref_only_best``: the states where only one of them picks the best
+  candidate (the discordant pairs of a paired sign test).
 
 Scorers: ``sva`` (the quick profile's Q: 5 pooled networks, regression + rank loss, centred
 targets, as val_prior.py fits it), ``pref`` (PreferenceScorer, its defaults, as the benchmark
 fits it), ``pref5`` (5 preference scorers averaged), and SVA variants: ``sva_rank3`` (rank
 loss weight 3), ``sva_raw`` (uncentred targets), ``sva_visits`` (loss weighted by visits),
-``sva_epochs40``. Targets of 8 simulations are noisy: "best" is the best estimate.
+``sva_epochs40``; SCORERS (comma-separated) picks some of them (``sva`` and ``pref`` always
+run). Targets of 8 simulations are noisy: "best" is the best estimate.
 """
 import json
 import sys
@@ -72,6 +75,9 @@ def fit(name, train):
 
 
 data = sys.argv[2] if len(sys.argv) > 2 else "s8uniform"
+names = ["sva", "pref", "pref5", *[k for k in SVA if k != "sva"]]
+if len(sys.argv) > 3:
+    names = ["sva", "pref", *[k for k in sys.argv[3].split(",") if k not in ("sva", "pref")]]
 for task in SPECS:
     t0 = time.time()
     pol = suite_policy(task)
@@ -81,7 +87,7 @@ for task in SPECS:
     row = {"task": task, "data": data, "train_samples": len(train), "test_root_states": len(states),
            "chance_picks_best": round(float(np.mean([np.mean(t == t.max()) for _, _, t in states])), 3)}
     picks = {}
-    for name in ("sva", "pref", "pref5", *[k for k in SVA if k != "sva"]):
+    for name in names:
         scorer = fit(name, train)
         picks[name] = [int(np.argmax(np.asarray(scorer.predict(o, c)[0]))) for o, c, _ in states]
         acc, pairs = pairwise_accuracy(scorer, test)
@@ -89,6 +95,10 @@ for task in SPECS:
                                                          zip(picks[name], states, strict=True)])), 3),
                      "pair_acc": round(acc, 3), "pairs": pairs}
     row["same_pick"] = round(float(np.mean(np.array(picks["sva"]) == np.array(picks["pref"]))), 3)
+    best = {k: np.array([t[a] == t.max() for a, (_, _, t) in zip(picks[k], states, strict=True)])
+            for k in ("sva", "pref")}
+    row["sva_only_best"] = int((best["sva"] & ~best["pref"]).sum())
+    row["pref_only_best"] = int((best["pref"] & ~best["sva"]).sum())
     row["seconds"] = round(time.time() - t0)
     print(json.dumps(row), flush=True)
     with open(sys.argv[1], "a") as f:
