@@ -362,13 +362,14 @@ _QUICK_V4 = replace(_QUICK_V1, qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
 _QUICK_V5 = replace(_QUICK_V4, qmodel=_DEEP_Q)
 
 PROFILES: dict[str, Settings] = {
-    # 6 search / 4 held-out seeds per task: quick-v5 with a uniform search prior (the suite's
-    # policy puts most of its probability on the wrong mode; with its log_prob as the prior, 8
-    # simulations follow it and the MCTS advantages correlate 0.29-0.65 with it; BENCHMARKS.md)
-    "quick": replace(_QUICK_V5, search_prior="uniform"),
-    # quick with 24 simulations per decision (about 3x its search): on held-back validation
-    # states its Q picked the best candidate more often than the preference scorer did
-    "quick-24": replace(_QUICK_V5, search_prior="uniform", num_simulations=24),
+    # 6 search / 4 held-out seeds per task: quick-v6 with 24 simulations per decision (about 3x
+    # its search; on held-back validation states its Q picked the best candidate more often than
+    # the preference scorer did; first run as "quick-24", BENCHMARKS.md)
+    "quick": replace(_QUICK_V5, search_prior="uniform", num_simulations=24),
+    # quick-v5 with a uniform search prior (the suite's policy puts most of its probability on
+    # the wrong mode; with its log_prob as the prior, 8 simulations follow it and the MCTS
+    # advantages correlate 0.29-0.65 with it; BENCHMARKS.md)
+    "quick-v6": replace(_QUICK_V5, search_prior="uniform"),
     # quick-v4 with the 5-network Q ensemble; the search prior from the policy's log_prob
     "quick-v5": _QUICK_V5,
     # the previous quick profile: one network (5 heads on one backbone); 4-7 min with --jobs 2

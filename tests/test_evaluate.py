@@ -375,8 +375,8 @@ def test_bench_profiles_and_q_inputs():
 
     assert PROFILES["quick-v5"].qmodel == {**PROFILES["quick-v4"].qmodel, "members": 5}
     assert replace(PROFILES["quick-v5"], qmodel={}) == replace(PROFILES["quick-v4"], qmodel={})
-    assert PROFILES["quick"] == replace(PROFILES["quick-v5"], search_prior="uniform")
-    assert PROFILES["quick-24"] == replace(PROFILES["quick"], num_simulations=24)
+    assert PROFILES["quick-v6"] == replace(PROFILES["quick-v5"], search_prior="uniform")
+    assert PROFILES["quick"] == replace(PROFILES["quick-v6"], num_simulations=24)
     assert PROFILES["quick-v5"].search_prior == "auto"
     assert {t.noise for t in SUITES["metaworld"]} == {"chunk"}
     assert all(t.bias_weight > 0.5 for t in SUITES["metaworld"])  # the majority mode is the wrong one
