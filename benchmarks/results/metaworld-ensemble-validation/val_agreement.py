@@ -22,7 +22,6 @@ loss weight 3), ``sva_raw`` (uncentred targets), ``sva_visits`` (loss weighted b
 ``sva_epochs40``; SCORERS (comma-separated) picks some of them (``sva`` and ``pref`` always
 run). Targets of 8 simulations are noisy: "best" is the best estimate.
 """
-import json
 import sys
 import time
 import warnings
@@ -32,7 +31,7 @@ import numpy as np
 
 warnings.filterwarnings("ignore")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import SEARCH, SPECS, Pooled, cached_search, suite_policy  # noqa: E402
+from val_ensemble_lib import SEARCH, SPECS, Pooled, cached_search, record, suite_policy  # noqa: E402
 
 from sva_gym.bench import _RANKED_Q  # noqa: E402
 from sva_gym.evaluate import advantage_targets  # noqa: E402
@@ -100,6 +99,4 @@ for task in SPECS:
     row["sva_only_best"] = int((best["sva"] & ~best["pref"]).sum())
     row["pref_only_best"] = int((best["pref"] & ~best["sva"]).sum())
     row["seconds"] = round(time.time() - t0)
-    print(json.dumps(row), flush=True)
-    with open(sys.argv[1], "a") as f:
-        f.write(json.dumps(row) + "\n")
+    record(row, sys.argv[1])

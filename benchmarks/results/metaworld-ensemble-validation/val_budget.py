@@ -7,7 +7,6 @@ simulations (cached in /tmp), the "without MCTS" rollout dataset with the same e
 the 5-model pooled Q ensemble (quick profile's Q-model, training seeds 0-4) on each, the
 preference scorer on the MCTS data; best-of-8 (lambdas 0) on validation seeds 520-535 x 2.
 """
-import json
 import sys
 import time
 import warnings
@@ -15,14 +14,13 @@ from dataclasses import replace
 
 warnings.filterwarnings("ignore")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import SEARCH, Pooled, cached_search, suite_policy  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, cached_search, evaluate_and_record, suite_policy  # noqa: E402
 
 from sva_gym.bench import _RANKED_Q  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets, collect_rollout_returns, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets, collect_rollout_returns  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
-VAL = list(range(520, 536))
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
@@ -42,10 +40,4 @@ for task in sys.argv[1].split(","):
             arms.append(BestOfNArm(pol, qs[0], n=8, lambda_u=0.0, lambda_p=0.0, name=f"{name}{sims}_q0"))
         arms.append(BestOfNArm(pol, PreferenceScorer().fit(ds), n=8, lambda_u=0.0, lambda_p=0.0,
                                name=f"pref{sims}"))
-    fit_s = time.time() - t0
-    res = evaluate_arms(env, pol, arms, VAL, task=task, stop_on_success=True, policy_seed=1, repeats=2)
-    row = {"task": task, **info, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
-           **{a: res.success_rate(a) for a in res.arms}}
-    print(json.dumps(row), flush=True)
-    with open(sys.argv[2], "a") as f:
-        f.write(json.dumps(row) + "\n")
+    evaluate_and_record(env, pol, arms, {"task": task, **info}, t0, sys.argv[2])

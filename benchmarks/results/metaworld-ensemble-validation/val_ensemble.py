@@ -8,22 +8,20 @@ validation seeds 520-535 x 2 policy streams (32 episodes per arm and task) for e
 scorer (seeds 0-2) and for the 5 Q-models pooled into one ensemble (their 25 heads: mean and
 std), with lambda_u 0 / 0.5 / 1 (lambda_p 0).
 """
-import json
 import sys
 import time
 import warnings
 
 warnings.filterwarnings("ignore")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import SEARCH, Pooled, cached_search, suite_policy  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, cached_search, evaluate_and_record, suite_policy  # noqa: E402
 
 from sva_gym.bench import _RANKED_Q  # noqa: E402
-from sva_gym.evaluate import BaseArm, BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import BaseArm, BestOfNArm, advantage_targets  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
 s = SEARCH
-VAL = list(range(520, 536))
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
@@ -39,10 +37,4 @@ for task in sys.argv[1].split(","):
     ens = Pooled(qs)
     for lu in (0.0, 0.5, 1.0):
         arms.append(BestOfNArm(pol, ens, n=8, lambda_u=lu, lambda_p=0.0, name=f"ens5_lu{lu}"))
-    fit_s = time.time() - t0
-    res = evaluate_arms(env, pol, arms, VAL, task=task, stop_on_success=True, policy_seed=1, repeats=2)
-    row = {"task": task, "samples": len(ds), "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
-           **{a: res.success_rate(a) for a in res.arms}}
-    print(json.dumps(row), flush=True)
-    with open(sys.argv[2], "a") as f:
-        f.write(json.dumps(row) + "\n")
+    evaluate_and_record(env, pol, arms, {"task": task, "samples": len(ds)}, t0, sys.argv[2])

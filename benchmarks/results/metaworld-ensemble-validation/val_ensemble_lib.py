@@ -1,12 +1,15 @@
-"""Shared by the validation scripts here: the suite's policy, a cached search, pooled Q-models."""
+"""Shared by the validation scripts here: the suite's policy, a cached search, pooled Q-models,
+the evaluation on validation seeds and the JSON row each script appends."""
 import json
 import os
+import time
 
 import numpy as np
 from sva_gym.adapters.experts import metaworld_expert
 
 from sva_gym.bench import PROFILES, SUITES, search_dataset
 from sva_gym.dataset import ValueDataset
+from sva_gym.evaluate import evaluate_arms
 
 # the search settings every script here ran with: 4 candidates, 8 simulations, depth 3, a search
 # at every 2nd decision, the policy's log_prob as the prior (profile "quick" at the time)
@@ -42,3 +45,21 @@ class Pooled:
     def predict(self, obs, candidates):
         h = np.concatenate([m.predict_heads(obs, candidates) for m in self.models], axis=0)
         return h.mean(0), h.std(0)
+
+
+VAL = list(range(520, 536))  # the validation seeds of round 3, each played with 2 policy streams
+
+
+def record(row, out):
+    """Print ``row`` as JSON and append it to the JSON-lines file ``out``."""
+    print(json.dumps(row), flush=True)
+    with open(out, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def evaluate_and_record(env, pol, arms, head, t0, out):
+    """Every arm on VAL x 2 streams; record ``head`` + fit and total seconds (from ``t0``) + success per arm."""
+    fit_s = time.time() - t0
+    res = evaluate_arms(env, pol, arms, VAL, task=head["task"], stop_on_success=True, policy_seed=1, repeats=2)
+    record({**head, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
+            **{a: res.success_rate(a) for a in res.arms}}, out)

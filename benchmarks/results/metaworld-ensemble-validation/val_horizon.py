@@ -8,7 +8,6 @@ rollout dataset with the leaf search's env steps; the 5-model pooled Q ensemble 
 profile's Q-model, training seeds 0-4) and the preference scorer on each; best-of-8
 (lambdas 0) on validation seeds 520-535 x 2 policy streams.
 """
-import json
 import sys
 import time
 import warnings
@@ -16,14 +15,13 @@ from dataclasses import replace
 
 warnings.filterwarnings("ignore")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import SEARCH, Pooled, cached_search, suite_policy  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, cached_search, evaluate_and_record, suite_policy  # noqa: E402
 
 from sva_gym.bench import _RANKED_Q  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets, collect_rollout_returns, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets, collect_rollout_returns  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
-VAL = list(range(520, 536))
 sims = int(sys.argv[3]) if len(sys.argv) > 3 else 8
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
@@ -45,10 +43,4 @@ for task in sys.argv[1].split(","):
         if name != "roll":
             arms.append(BestOfNArm(pol, PreferenceScorer().fit(d), n=8, lambda_u=0.0, lambda_p=0.0,
                                    name=f"{name}_pref"))
-    fit_s = time.time() - t0
-    res = evaluate_arms(env, pol, arms, VAL, task=task, stop_on_success=True, policy_seed=1, repeats=2)
-    row = {"task": task, "sims": sims, **info, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
-           **{a: res.success_rate(a) for a in res.arms}}
-    print(json.dumps(row), flush=True)
-    with open(sys.argv[2], "a") as f:
-        f.write(json.dumps(row) + "\n")
+    evaluate_and_record(env, pol, arms, {"task": task, "sims": sims, **info}, t0, sys.argv[2])

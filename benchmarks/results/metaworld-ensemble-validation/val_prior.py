@@ -8,7 +8,6 @@ best-of-8 (lambdas 0) on validation seeds 520-535 x 2 policy streams. Also, over
 with 3+ candidates, the mean within-state correlation of the MCTS advantage with the policy's
 log_prob, for this data and for the log_prob-prior data of val_budget.py.
 """
-import json
 import sys
 import time
 import warnings
@@ -18,11 +17,11 @@ import numpy as np
 
 warnings.filterwarnings("ignore")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import SEARCH, Pooled, cached_search, suite_policy  # noqa: E402
+from val_ensemble_lib import SEARCH, Pooled, cached_search, evaluate_and_record, suite_policy  # noqa: E402
 
 from sva_gym.bench import _RANKED_Q  # noqa: E402
 from sva_gym.dataset import ValueDataset  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 from sva_gym.targets import state_groups  # noqa: E402
@@ -40,7 +39,6 @@ def prior_corr(ds, pol):
     return float(np.mean(out))
 
 
-VAL = list(range(520, 536))
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
@@ -53,10 +51,4 @@ for task in sys.argv[1].split(","):
     qs = [QModel(**{**_RANKED_Q, "seed": k, "progress": False}).fit(advantage_targets(ds)) for k in range(5)]
     arms = [BestOfNArm(pol, Pooled(qs), n=8, lambda_u=0.0, lambda_p=0.0, name="uniform_ens"),
             BestOfNArm(pol, PreferenceScorer().fit(ds), n=8, lambda_u=0.0, lambda_p=0.0, name="uniform_pref")]
-    fit_s = time.time() - t0
-    res = evaluate_arms(env, pol, arms, VAL, task=task, stop_on_success=True, policy_seed=1, repeats=2)
-    row = {"task": task, **info, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
-           **{a: res.success_rate(a) for a in res.arms}}
-    print(json.dumps(row), flush=True)
-    with open(sys.argv[2], "a") as f:
-        f.write(json.dumps(row) + "\n")
+    evaluate_and_record(env, pol, arms, {"task": task, **info}, t0, sys.argv[2])
