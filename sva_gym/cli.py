@@ -48,6 +48,21 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1 (counts such as ``--max-decisions`` and ``--n``).
+
+    >>> positive_int("3")
+    3
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def load_object(spec: str) -> Any:
     """Load ``module:attr`` or ``path/to/file.py:attr``."""
     if ":" not in spec:
@@ -304,8 +319,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.seeds is not None:
         over["seeds"] = tuple(args.seeds)
     if args.max_decisions is not None:
-        if args.max_decisions < 1:
-            raise ValueError(f"--max-decisions must be >= 1, got {args.max_decisions}")
         over["max_decisions"] = args.max_decisions
     args.out = args.out or f"benchmarks/results/{args.suite}-{args.profile}"
     report = run_suite(args.suite, args.profile, args.out, jobs=args.jobs,
@@ -346,8 +359,8 @@ def _cmd_passk(args: argparse.Namespace) -> int:
 
 def _search_args(p: argparse.ArgumentParser, *, candidates: int, simulations: int, depth: int) -> None:
     """The search's settings, shared by ``sva search`` and the evaluation commands (their defaults differ)."""
-    p.add_argument("--num-candidates", type=int, default=candidates, help="search candidates")
-    p.add_argument("--num-simulations", type=int, default=simulations)
+    p.add_argument("--num-candidates", type=positive_int, default=candidates, help="search candidates")
+    p.add_argument("--num-simulations", type=positive_int, default=simulations)
     p.add_argument("--rollout-depth", type=int, default=depth)
     p.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
                    help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
@@ -387,7 +400,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True,
                    help="dataset directory: one shard per job; rerun the same command to resume")
     _search_args(s, candidates=16, simulations=32, depth=10)
-    s.add_argument("--max-decisions", type=int, default=None)
+    s.add_argument("--max-decisions", type=positive_int, default=None)
     s.add_argument("--workers", type=int, default=1,
                    help="parallel workers, one job (task, seed) each at a time; 0 = in this process")
     s.add_argument("--backend", choices=("process", "ray"), default="process",
@@ -429,8 +442,8 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--out", default=None, help="directory for tables, JSON and plots")
         sp.add_argument("--task", help="task name in tables (default: --env)")
         _search_args(sp, candidates=8, simulations=8, depth=3)
-        sp.add_argument("--max-decisions", type=int, default=None)
-        sp.add_argument("--n", type=int, default=16, help="act-time candidates N")
+        sp.add_argument("--max-decisions", type=positive_int, default=None)
+        sp.add_argument("--n", type=positive_int, default=16, help="act-time candidates N")
         sp.add_argument("--lambda-u", type=float, default=0.1)
         sp.add_argument("--lambda-p", type=float, default=0.1)
         sp.add_argument("--oracle-depth", type=int, default=2,
@@ -472,10 +485,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("suite", help="suite name, e.g. metaworld")
     b.add_argument("--profile", default="quick", help="quick or full")
     b.add_argument("--out", default=None, help="output dir (default benchmarks/results/SUITE-PROFILE)")
-    b.add_argument("--jobs", type=int, default=1, help="tasks run in parallel processes")
+    b.add_argument("--jobs", type=positive_int, default=1, help="tasks run in parallel processes")
     b.add_argument("--tasks", help="comma-separated subset of the suite's tasks")
     b.add_argument("--seeds", type=parse_seeds, default=None, help="override the profile's seeds")
-    b.add_argument("--max-decisions", type=int, default=None,
+    b.add_argument("--max-decisions", type=positive_int, default=None,
                    help="cap every episode at this many decisions (a quick run of a profile's whole "
                         "pipeline; the results then say little)")
     b.set_defaults(fn=_cmd_bench)
@@ -483,9 +496,9 @@ def _parser() -> argparse.ArgumentParser:
     k = sub.add_parser("passk", help="pass@k of the frozen policy")
     env_args(k)
     k.add_argument("--seeds", type=parse_seeds, required=True)
-    k.add_argument("--rollouts", type=int, default=16)
+    k.add_argument("--rollouts", type=positive_int, default=16)
     k.add_argument("--task", help="task name in tables (default: --env)")
-    k.add_argument("--max-decisions", type=int, default=None)
+    k.add_argument("--max-decisions", type=positive_int, default=None)
     k.add_argument("--no-stop-on-success", action="store_true")
     k.add_argument("--plot", help="write a pass@k plot (PNG) here")
     k.add_argument("--json", help="write successes per seed and the curves here")

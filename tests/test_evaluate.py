@@ -339,8 +339,31 @@ def test_cli_errors(capsys):
     assert "needs --out DIR" in capsys.readouterr().err
     assert main(["bench", "nosuch", "--out", "x"]) == 2
     assert "unknown suite 'nosuch'" in capsys.readouterr().err
-    assert main(["bench", "metaworld", "--max-decisions", "0", "--out", "x"]) == 2
-    assert "--max-decisions must be >= 1, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["bench", "metaworld", "--max-decisions", "0", "--out", "x"],
+    ["eval", *CARTPOLE, *TINY, "--max-decisions", "0", "--out", "x"],
+    ["search", *CARTPOLE, "--seeds", "0", "--out", "x", "--max-decisions", "-1"],
+    ["passk", *CARTPOLE, "--seeds", "0", "--max-decisions", "0"],
+    ["eval", *CARTPOLE, *TINY, "--n", "0", "--out", "x"],
+    ["search", *CARTPOLE, "--seeds", "0", "--out", "x", "--num-simulations", "0"],
+    ["bench", "metaworld", "--jobs", "0", "--out", "x"],
+])
+def test_cli_rejects_counts_below_one(argv, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "must be >= 1, got" in err
+    assert not (tmp_path / "x").exists()  # refused before anything is written
+
+
+def test_cli_rejects_a_count_that_is_not_a_number(capsys):
+    with pytest.raises(SystemExit):
+        main(["bench", "metaworld", "--max-decisions", "two"])
+    assert "expected a whole number >= 1, got 'two'" in capsys.readouterr().err
 
 
 def test_centred_q_scores_offsets_from_the_state_mean():
