@@ -39,13 +39,14 @@ def _torch():
 
 
 def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_per_state: int = 64,
-                     seed: int = 0) -> np.ndarray:
+                     seed: int = 0, root_only: bool = False) -> np.ndarray:
     """``[P, 2]`` (winner, loser) sample indices: candidates of one state ordered by target.
 
     Samples belong to the same state when they share episode, step, depth and
     observation (every edge of one search node does). Pairs whose targets differ
     by ``min_gap`` or less are dropped; at most ``max_pairs_per_state`` random
-    pairs are kept per state.
+    pairs are kept per state. With ``root_only`` only the search roots (depth 0,
+    the states where the policy had to decide) give pairs.
 
     >>> from sva_gym import Sample
     >>> ds = ValueDataset(Sample(obs=np.zeros(1), action=np.array([float(a)]), target=t)
@@ -57,6 +58,8 @@ def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_p
     targets = dataset.targets() if len(dataset) else np.zeros(0)
     out = []
     for idx in state_groups(dataset):
+        if root_only and dataset[idx[0]].depth != 0:
+            continue
         pairs = []
         for a in range(len(idx)):
             for b in range(a + 1, len(idx)):
@@ -87,20 +90,23 @@ class PreferenceScorer:
         batch_size: pairs per step.
         min_gap: drop pairs whose Q-values differ by at most this.
         max_pairs_per_state: cap on pairs from one search node.
+        root_only: take pairs only from the search roots (the decision states), as the
+            RoboTwin preference baseline of the SVA paper does; by default every search node
+            gives pairs (the same samples SVA's Q-model is trained on).
         seed: torch and sampling seed.
         num_threads: torch CPU threads.
     """
 
     def __init__(self, *, hidden: int = 128, layers: int = 2, epochs: int = 20, lr: float = 1e-3,
                  batch_size: int = 256, min_gap: float = 0.0, max_pairs_per_state: int = 64,
-                 seed: int = 0, num_threads: int = 1):
+                 root_only: bool = False, seed: int = 0, num_threads: int = 1):
         if epochs < 1 or hidden < 1 or layers < 1:
             raise ValueError(f"epochs, hidden and layers must be >= 1, got {epochs}, {hidden}, "
                              f"{layers}")
         self.hidden, self.layers, self.epochs, self.lr = hidden, layers, epochs, lr
         self.batch_size, self.min_gap, self.max_pairs_per_state = batch_size, min_gap, \
             max_pairs_per_state
-        self.seed, self.num_threads = seed, num_threads
+        self.root_only, self.seed, self.num_threads = root_only, seed, num_threads
         self.info: DatasetInfo | None = None
         self.net = None
         self.norm: dict[str, np.ndarray] = {}
@@ -109,7 +115,8 @@ class PreferenceScorer:
 
     def __repr__(self) -> str:
         state = f"{self.num_pairs} pairs" if self.net is not None else "not fitted"
-        return f"PreferenceScorer(hidden={self.hidden}, layers={self.layers}, {state})"
+        root = ", root_only=True" if self.root_only else ""
+        return f"PreferenceScorer(hidden={self.hidden}, layers={self.layers}{root}, {state})"
 
     def _features(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         n = len(actions)
@@ -125,11 +132,13 @@ class PreferenceScorer:
         """Train on the pairs of ``dataset`` (see :func:`preference_pairs`); returns ``self``."""
         torch = _torch()
         pairs = preference_pairs(dataset, min_gap=self.min_gap,
-                                 max_pairs_per_state=self.max_pairs_per_state, seed=self.seed)
+                                 max_pairs_per_state=self.max_pairs_per_state, seed=self.seed,
+                                 root_only=self.root_only)
         if len(pairs) == 0:
+            where = "root state (depth 0)" if self.root_only else "state"
             raise DatasetError(
-                "no preference pairs: the dataset needs at least two candidates with different "
-                "targets in the same state (collect it with SearchWrapper)"
+                f"no preference pairs: the dataset needs at least two candidates with different "
+                f"targets in the same {where} (collect it with SearchWrapper)"
             )
         self.info, self.num_pairs = dataset.info, len(pairs)
         obs, act = dataset.obs_array(), dataset.action_array()
@@ -198,7 +207,7 @@ class PreferenceScorer:
         torch.save({"format": "sva-gym/preference", "version": 1, "info": self.info.to_json(),
                     "settings": {k: getattr(self, k) for k in (
                         "hidden", "layers", "epochs", "lr", "batch_size", "min_gap",
-                        "max_pairs_per_state", "seed", "num_threads")},
+                        "max_pairs_per_state", "root_only", "seed", "num_threads")},
                     "norm": {k: v.tolist() for k, v in self.norm.items()},
                     "state_dict": self.net.state_dict(), "num_pairs": self.num_pairs}, path)
         return path

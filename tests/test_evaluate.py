@@ -229,6 +229,36 @@ def test_preference_pairs_and_loss():
     assert float(low) < float(high)
 
 
+def test_preference_pairs_root_only_keeps_the_decision_states():
+    # a root state (depth 0) and a node below it (depth 1), two candidates each
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.array([float(d)]), action=np.array([float(a)]), target=t, depth=d)
+        for d, a, t in ((0, 0, 1.0), (0, 1, 2.0), (1, 0, 7.0), (1, 1, 3.0))
+    )
+    assert preference_pairs(ds).tolist() == [[1, 0], [2, 3]]
+    assert preference_pairs(ds, root_only=True).tolist() == [[1, 0]]
+    assert preference_pairs(ds[2:], root_only=True).shape == (0, 2)
+    pytest.importorskip("torch")
+    with pytest.raises(sva_gym.DatasetError, match=r"same root state \(depth 0\)"):
+        PreferenceScorer(root_only=True).fit(ds[2:])
+
+
+def test_preference_scorer_root_only_round_trips(tmp_path):
+    pytest.importorskip("torch")
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.array([x]), action=np.array([a]), target=float(a * np.sign(x)),
+                       episode=i, depth=i % 2)
+        for i, x in enumerate(np.linspace(-1, 1, 20)) for a in (-1.0, 1.0)
+    )
+    scorer = PreferenceScorer(epochs=5, hidden=16, root_only=True).fit(ds)
+    assert scorer.num_pairs == 10 and "root_only=True" in repr(scorer)
+    back = PreferenceScorer.load(scorer.save(tmp_path / "pref.pt"))
+    assert back.root_only and back.num_pairs == 10
+    cands = np.array([[-1.0], [1.0]])
+    assert np.array_equal(back.predict(np.array([0.3]), cands)[0],
+                          scorer.predict(np.array([0.3]), cands)[0])
+
+
 def test_preference_scorer_ranks_a_known_pair():
     ds = sva_gym.ValueDataset(
         sva_gym.Sample(obs=np.array([x]), action=np.array([a]), target=float(a * np.sign(x)),
