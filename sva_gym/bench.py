@@ -48,7 +48,10 @@ from sva_gym.rollout import Episode, success_fn
 __all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "run_suite", "run_task",
            "search_dataset", "split_seeds"]
 
-ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "oracle")
+# "preference": the preference scorer on pairs from every search node (the samples SVA's Q is
+# trained on); "preference-root": on pairs from the search roots only, as the SVA paper's
+# RoboTwin preference baseline
+ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root", "oracle")
 
 
 @dataclass(frozen=True)
@@ -231,11 +234,14 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
         models["no-mcts"] = new_q().fit(targets(ds_mc))
         stage("no_mcts_data_and_fit", t0)
-    if "preference" in s.arms:
-        t0 = time.perf_counter()
-        models["preference"] = PreferenceScorer(seed=getattr(q, "q", q).config.seed).fit(ds)
-        out["preference"] = {"pairs": models["preference"].num_pairs}
-        stage("fit_preference", t0)
+    for arm, root_only in (("preference", False), ("preference-root", True)):
+        if arm in s.arms:
+            t0 = time.perf_counter()
+            models[arm] = PreferenceScorer(seed=getattr(q, "q", q).config.seed,
+                                           root_only=root_only).fit(ds)
+            key = arm.replace("-", "_")
+            out[key] = {"pairs": models[arm].num_pairs}
+            stage(f"fit_{key}", t0)
     lu, lp = s.lambda_u, s.lambda_p
     if s.val_seeds:
         t0 = time.perf_counter()
@@ -256,6 +262,8 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
                                  name="n1"),
         "preference": lambda: BestOfNArm(policy, models["preference"], n=s.n, lambda_u=0.0,
                                          lambda_p=0.0, name="preference"),
+        "preference-root": lambda: BestOfNArm(policy, models["preference-root"], n=s.n,
+                                              lambda_u=0.0, lambda_p=0.0, name="preference-root"),
         "oracle": lambda: OracleArm(policy, n=s.n, depth=s.oracle_depth, gamma=s.gamma),
     }
     out["episodes"] = []

@@ -331,9 +331,12 @@ def test_cli_eval_every_arm(tmp_path, capsys):
     assert main(["eval", *CARTPOLE, *TINY, "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     res = EvalResults.from_json(tmp_path / "arms.json")
-    assert res.arms == ["base", "sva", "no-mcts", "vote", "n1", "preference", "oracle"]
+    assert res.arms == ["base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root",
+                        "oracle"]
     assert sorted({r.seed for r in res.records}) == [3, 4]  # held out: the last 2 of 5
     assert "Verifier gap" in out and (tmp_path / "arms.png").exists()
+    task = json.loads((tmp_path / "results.json").read_text())["tasks"][0]
+    assert task["preference_root"]["pairs"] > 0
 
 
 def test_cli_scale_and_calibrate(tmp_path, capsys):
@@ -454,3 +457,17 @@ def test_paired_comparison_matches_episodes_by_task_seed_and_stream():
     assert "| base | +0.83 |" in res.paired_markdown("sva")
     with pytest.raises(KeyError, match="arms 'sva' and 'x' share no episode"):
         EvalResults(recs + [_episode("x", 50, True)]).paired("sva", "x")
+
+
+def test_run_task_preference_root_learns_from_the_search_roots_only():
+    from sva_gym.bench import search_dataset
+
+    s = Settings(seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=12, rollout_depth=2,
+                 arms=("preference", "preference-root"), lambda_u_grid=(0.0,),
+                 qmodel={"epochs": 2})
+    out = run_task(CorridorEnv, Uniform(2), s, task="corridor", log=lambda m: None)
+    ds, _ = search_dataset(CorridorEnv(), Uniform(2), out["search_seeds"], s, task="corridor")
+    assert out["preference"]["pairs"] == len(preference_pairs(ds))
+    assert out["preference_root"]["pairs"] == len(preference_pairs(ds, root_only=True))
+    assert 0 < out["preference_root"]["pairs"] < out["preference"]["pairs"]
+    assert {e["arm"] for e in out["episodes"]} == {"preference", "preference-root"}
