@@ -45,8 +45,8 @@ from sva_gym.evaluate import (
 )
 from sva_gym.rollout import Episode, success_fn
 
-__all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "run_suite", "run_task",
-           "search_dataset", "split_seeds"]
+__all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas", "run_suite",
+           "run_task", "search_dataset", "split_seeds"]
 
 # "preference": the preference scorer on pairs from every search node (the samples SVA's Q is
 # trained on); "preference-root": on pairs from the search roots only, as the SVA paper's
@@ -79,6 +79,10 @@ class Settings:
     lambda_p: float = 0.1
     lambda_u_grid: tuple[float, ...] = (0.0, 0.1, 0.5, 2.0)
     lambda_p_grid: tuple[float, ...] = (0.1,)
+    # how the sweep picks: "best" (highest validation success; ties go to lambda_u/lambda_p) or
+    # "paired" (the least regularised grid point unless another beats it with a 95% paired
+    # interval above 0 on the same validation episodes; choose_lambdas)
+    lambda_select: str = "best"
     oracle_depth: int = 2
     eval_repeats: int = 1  # episodes per held-out seed, each with its own policy stream
     arms: tuple[str, ...] = ARMS
@@ -150,18 +154,49 @@ def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings,
 
 
 def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str,
-                  freq: str) -> list[dict]:
-    rows = []
+                  freq: str) -> tuple[list[dict], EvalResults]:
+    rows, results = [], EvalResults()
     for lu in s.lambda_u_grid:
         for lp in s.lambda_p_grid:
+            name = f"lambda_u={lu},lambda_p={lp}"
             arm = BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
-                             name="sva")
+                             name=name)
             res = evaluate_arms(env, policy, [arm], s.val_seeds, success=s.success, task=task,
                                 stop_on_success=s.stop_on_success, policy_seed=1,
                                 repeats=s.val_repeats)
-            rows.append({"lambda_u": lu, "lambda_p": lp, "val_success": res.success_rate("sva"),
-                         "episodes": len(res)})
-    return rows
+            rows.append({"lambda_u": lu, "lambda_p": lp, "val_success": res.success_rate(name),
+                         "episodes": len(res), "arm": name})
+            results = results + res
+    return rows, results
+
+
+def choose_lambdas(rows: list[dict], results: EvalResults, *, rule: str = "best",
+                   default: tuple[float, float] = (0.1, 0.1)) -> tuple[float, float]:
+    """``(lambda_u, lambda_p)`` from a validation sweep (rows as ``_lambda_sweep`` writes them).
+
+    ``"best"``: the highest validation success; a tie goes to ``default`` if it is a grid point.
+    ``"paired"``: the least regularised grid point (smallest lambda_u, then lambda_p) unless the
+    best one beats it by a 95% paired-bootstrap interval above 0 over the same validation
+    episodes (:meth:`EvalResults.paired`). A sweep of a few dozen episodes per setting picks
+    noise with ``"best"``; ``"paired"`` moves off the plain Q-value only on evidence. Each
+    row gets ``vs_reference`` (the paired difference) under ``"paired"``.
+    """
+    if rule not in ("best", "paired"):
+        raise ValueError(f"unknown lambda_select {rule!r}; expected 'best' or 'paired'")
+    if not rows:
+        raise ValueError("no lambda sweep rows to choose from (empty lambda grids?)")
+    best = max(rows, key=lambda r: (r["val_success"], (r["lambda_u"], r["lambda_p"]) == default))
+    if rule == "best":
+        return best["lambda_u"], best["lambda_p"]
+    ref = min(rows, key=lambda r: (r["lambda_u"], r["lambda_p"]))
+    for r in rows:
+        if r is not ref:
+            d = results.paired(r["arm"], ref["arm"])
+            r["vs_reference"] = {k: round(d[k], 4) if isinstance(d[k], float) else d[k]
+                                 for k in ("diff", "low", "high", "wins", "losses")}
+    if best is not ref and best["vs_reference"]["low"] > 0:
+        return best["lambda_u"], best["lambda_p"]
+    return ref["lambda_u"], ref["lambda_p"]
 
 
 def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task: str = "",
@@ -175,6 +210,8 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
     env = make_env()
     search_seeds, held = split_seeds(s.seeds, s.split)
+    if s.lambda_select not in ("best", "paired"):
+        raise ValueError(f"unknown lambda_select {s.lambda_select!r}; expected 'best' or 'paired'")
     if set(s.val_seeds) & set(held):
         raise ValueError(f"validation seeds {sorted(set(s.val_seeds) & set(held))} are held-out "
                          "seeds; tune lambdas on other seeds")
@@ -245,10 +282,9 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     lu, lp = s.lambda_u, s.lambda_p
     if s.val_seeds:
         t0 = time.perf_counter()
-        out["lambda_sweep"] = _lambda_sweep(env, policy, q, s, task, freq)
-        best = max(out["lambda_sweep"], key=lambda r: (r["val_success"],
-                                                       (r["lambda_u"], r["lambda_p"]) == (lu, lp)))
-        lu, lp = best["lambda_u"], best["lambda_p"]
+        rows, val_results = _lambda_sweep(env, policy, q, s, task, freq)
+        lu, lp = choose_lambdas(rows, val_results, rule=s.lambda_select, default=(lu, lp))
+        out["lambda_sweep"] = rows
         stage("lambda_sweep", t0)
     out["lambda_used"] = {"lambda_u": lu, "lambda_p": lp}
     builders = {
@@ -369,11 +405,17 @@ _QUICK_V4 = replace(_QUICK_V1, qmodel=_RANKED_Q, lambda_p_grid=(0.0, 3.0),
 
 _QUICK_V5 = replace(_QUICK_V4, qmodel=_DEEP_Q)
 
+_QUICK_V7 = replace(_QUICK_V5, search_prior="uniform", num_simulations=24)
+
 PROFILES: dict[str, Settings] = {
-    # 6 search / 4 held-out seeds per task: quick-v6 with 24 simulations per decision (about 3x
-    # its search; on held-back validation states its Q picked the best candidate more often than
-    # the preference scorer did; first run as "quick-24", BENCHMARKS.md)
-    "quick": replace(_QUICK_V5, search_prior="uniform", num_simulations=24),
+    # 6 search / 4 held-out seeds per task: quick-v7 with the "paired" lambda choice (its
+    # per-task sweep of 24 validation episodes per setting picked lambda_p = 3, which costs
+    # 10-12 points on validation seeds, on noise; BENCHMARKS.md)
+    "quick": replace(_QUICK_V7, lambda_select="paired"),
+    # quick-v6 with 24 simulations per decision (about 3x its search; on held-back validation
+    # states its Q picked the best candidate more often than the preference scorer did; first
+    # run as "quick-24")
+    "quick-v7": _QUICK_V7,
     # quick-v5 with a uniform search prior (the suite's policy puts most of its probability on
     # the wrong mode; with its log_prob as the prior, 8 simulations follow it and the MCTS
     # advantages correlate 0.29-0.65 with it; BENCHMARKS.md)
@@ -397,7 +439,7 @@ PROFILES: dict[str, Settings] = {
         oracle_depth=3, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
         calib_decisions=20, val_repeats=2,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
-        qmodel=_DEEP_Q, search_prior="uniform",
+        qmodel=_DEEP_Q, search_prior="uniform", lambda_select="paired",
     ),
 }
 
@@ -528,10 +570,18 @@ def render_report(report: dict[str, Any], out: Path) -> str:
         _save(fig, out / "scale.png")
     if all("lambda_sweep" in t for t in tasks):
         lines += ["### lambda sweep (validation seeds, not held-out)", "",
-                  "| task | lambda_u | lambda_p | val success | episodes |", "|---|---:|---:|---:|---:|"]
+                  "| task | lambda_u | lambda_p | val success | episodes | minus the least "
+                  "regularised, paired 95% CI |", "|---|---:|---:|---:|---:|---|"]
         for t in tasks:
-            lines += [f"| {t['task']} | {r['lambda_u']} | {r['lambda_p']} | "
-                      f"{r['val_success']:.2f} | {r['episodes']} |" for r in t["lambda_sweep"]]
+            for r in t["lambda_sweep"]:
+                d = r.get("vs_reference")
+                vs = f"{d['diff']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]" if d else "-"
+                lines.append(f"| {t['task']} | {r['lambda_u']} | {r['lambda_p']} | "
+                             f"{r['val_success']:.2f} | {r['episodes']} | {vs} |")
+        rule = tasks[0].get("settings", {}).get("lambda_select", "best")
+        lines += ["", f"Chosen by `lambda_select={rule!r}`" + (
+            " (the least regularised setting unless another beats it with a paired interval "
+            "above 0)" if rule == "paired" else " (the highest validation success)") + "."]
         lines += ["", "Used: " + ", ".join(
             f"{t['task']} lambda_u={t['lambda_used']['lambda_u']} "
             f"lambda_p={t['lambda_used']['lambda_p']}" for t in tasks), ""]

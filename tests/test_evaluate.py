@@ -432,7 +432,9 @@ def test_bench_profiles_and_q_inputs():
     assert PROFILES["quick-v5"].qmodel == {**PROFILES["quick-v4"].qmodel, "members": 5}
     assert replace(PROFILES["quick-v5"], qmodel={}) == replace(PROFILES["quick-v4"], qmodel={})
     assert PROFILES["quick-v6"] == replace(PROFILES["quick-v5"], search_prior="uniform")
-    assert PROFILES["quick"] == replace(PROFILES["quick-v6"], num_simulations=24)
+    assert PROFILES["quick-v7"] == replace(PROFILES["quick-v6"], num_simulations=24)
+    assert PROFILES["quick"] == replace(PROFILES["quick-v7"], lambda_select="paired")
+    assert PROFILES["quick-v7"].lambda_select == "best" and PROFILES["full"].lambda_select == "paired"
     assert PROFILES["quick-v5"].search_prior == "auto"
     assert {t.noise for t in SUITES["metaworld"]} == {"chunk"}
     assert all(t.bias_weight > 0.5 for t in SUITES["metaworld"])  # the majority mode is the wrong one
@@ -471,3 +473,39 @@ def test_run_task_preference_root_learns_from_the_search_roots_only():
     assert out["preference_root"]["pairs"] == len(preference_pairs(ds, root_only=True))
     assert 0 < out["preference_root"]["pairs"] < out["preference"]["pairs"]
     assert {e["arm"] for e in out["episodes"]} == {"preference", "preference-root"}
+
+
+def _sweep(outcomes):
+    """Sweep rows and results from {(lambda_u, lambda_p): [success per validation episode]}."""
+    from sva_gym.evaluate import EvalResults
+
+    rows, recs = [], []
+    for (lu, lp), wins in outcomes.items():
+        name = f"lambda_u={lu},lambda_p={lp}"
+        recs += [_episode(name, s, bool(w)) for s, w in enumerate(wins)]
+        rows.append({"lambda_u": lu, "lambda_p": lp, "val_success": float(np.mean(wins)),
+                     "episodes": len(wins), "arm": name})
+    return rows, EvalResults(recs)
+
+
+def test_choose_lambdas_paired_needs_evidence_to_leave_the_plain_q_value():
+    from sva_gym.bench import choose_lambdas
+
+    # (0, 3) wins 2 of 8 episodes more than (0, 0): the interval reaches 0, keep (0, 0)
+    rows, res = _sweep({(0.0, 0.0): [1, 1, 0, 0, 0, 0, 1, 0], (0.0, 3.0): [1, 1, 1, 1, 0, 0, 1, 0],
+                        (0.5, 0.0): [1, 1, 0, 0, 0, 0, 1, 1]})
+    assert choose_lambdas(rows, res, rule="best") == (0.0, 3.0)
+    assert choose_lambdas(rows, res, rule="paired") == (0.0, 0.0)
+    assert rows[1]["vs_reference"] == {"diff": 0.25, "low": 0.0, "high": 0.625, "wins": 2,
+                                       "losses": 0}
+    # (0.5, 0) wins every one of 8 episodes that (0, 0) loses: the interval is above 0
+    rows, res = _sweep({(0.0, 0.0): [0] * 8, (0.5, 0.0): [1] * 8})
+    assert choose_lambdas(rows, res, rule="paired") == (0.5, 0.0)
+    # "best" breaks ties towards the default lambdas; "paired" keeps the least regularised
+    rows, res = _sweep({(0.0, 0.0): [1, 0], (0.1, 0.1): [1, 0]})
+    assert choose_lambdas(rows, res, rule="best", default=(0.1, 0.1)) == (0.1, 0.1)
+    assert choose_lambdas(rows, res, rule="paired", default=(0.1, 0.1)) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="unknown lambda_select 'median'"):
+        choose_lambdas(rows, res, rule="median")
+    with pytest.raises(ValueError, match="unknown lambda_select 'median'"):
+        run_task(CorridorEnv, Uniform(2), Settings(lambda_select="median"))
