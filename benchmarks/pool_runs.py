@@ -1,0 +1,42 @@
+"""Pool the held-out episodes of several benchmark runs and compare SVA with every arm.
+
+    python benchmarks/pool_runs.py RUN_DIR [RUN_DIR ...]
+
+Each RUN_DIR is an output folder of ``sva bench`` (its ``arms.json``). Episodes are paired
+by (run, task, seed, policy stream): two runs on the same seeds stay apart. Prints the
+success of every arm over all runs and SVA minus each arm with its 95% paired-bootstrap
+interval (``EvalResults.paired``); an arm missing from some runs is compared on the
+episodes it has.
+"""
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from sva_gym.evaluate import EvalResults
+
+
+def main(dirs: list[str]) -> None:
+    if not dirs:
+        sys.exit(__doc__)
+    pooled = EvalResults()
+    for d in dirs:
+        path = Path(d) / "arms.json"
+        if not path.exists():
+            sys.exit(f"{path} not found: give output folders of `sva bench`")
+        run = EvalResults.from_json(path)
+        pooled = pooled + EvalResults(replace(r, task=f"{d}/{r.task}") for r in run.records)
+    print(f"{len(dirs)} runs, {len(pooled.select('sva'))} SVA episodes\n")
+    print("| arm | success | episodes | sva minus it | 95% paired CI | only sva | only it |")
+    print("|---|---:|---:|---:|---|---:|---:|")
+    for arm in pooled.arms:
+        rate, n = pooled.success_rate(arm), len(pooled.select(arm))
+        if arm == "sva":
+            print(f"| sva | {rate:.3f} | {n} | | | | |")
+            continue
+        d = pooled.paired("sva", arm)
+        print(f"| {arm} | {rate:.3f} | {n} | {d['diff']:+.3f} | [{d['low']:+.3f}, {d['high']:+.3f}] "
+              f"| {d['wins']} | {d['losses']} |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,36 @@
+"""benchmarks/pool_runs.py: pooled comparisons over several benchmark runs."""
+import runpy
+from pathlib import Path
+
+import pytest
+
+from sva_gym.report import EpisodeRecord, EvalResults
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "pool_runs.py"
+
+
+def _run(tmp_path, name, outcomes):
+    recs = [EpisodeRecord(arm=arm, task="t", seed=seed, success=bool(w), episode_return=0.0,
+                          length=1, decisions=1, invalid_steps=0, terminated=False,
+                          truncated=False, propose_seconds=0.0, score_seconds=0.0,
+                          choose_seconds=0.0)
+            for arm, wins in outcomes.items() for seed, w in enumerate(wins)]
+    EvalResults(recs).to_json(tmp_path / name / "arms.json")
+    return str(tmp_path / name)
+
+
+def test_pool_runs_keeps_runs_on_the_same_seeds_apart(tmp_path, capsys):
+    main = runpy.run_path(str(SCRIPT))["main"]
+    a = _run(tmp_path, "a", {"sva": [1, 1], "base": [0, 1]})
+    b = _run(tmp_path, "b", {"sva": [0, 1], "base": [1, 0]})  # the same seeds 0 and 1
+    main([a, b])
+    out = capsys.readouterr().out
+    assert "2 runs, 4 SVA episodes" in out
+    # 4 pairs (run b alone would give +0.00): differences 1, 0, -1, 1 -> +0.25
+    assert "| base | 0.500 | 4 | +0.250 |" in out and "| sva | 0.750 | 4 |" in out
+
+
+def test_pool_runs_names_a_folder_without_arms_json(tmp_path):
+    main = runpy.run_path(str(SCRIPT))["main"]
+    with pytest.raises(SystemExit, match="arms.json not found"):
+        main([str(tmp_path)])
