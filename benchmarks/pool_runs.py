@@ -6,7 +6,7 @@ Each RUN_DIR is an output folder of ``sva bench`` (its ``arms.json``). Episodes 
 by (run, task, seed, policy stream): two runs on the same seeds stay apart. Prints the
 success of every arm over all runs and SVA minus each arm with its 95% paired-bootstrap
 interval (``EvalResults.paired``); an arm missing from some runs is compared on the
-episodes it has.
+episodes it has (the ``pairs`` column).
 """
 import sys
 from dataclasses import replace
@@ -18,24 +18,29 @@ from sva_gym.evaluate import EvalResults
 def main(dirs: list[str]) -> None:
     if not dirs:
         sys.exit(__doc__)
-    pooled = EvalResults()
+    pooled, seen = EvalResults(), set()
     for d in dirs:
         path = Path(d) / "arms.json"
         if not path.exists():
             sys.exit(f"{path} not found: give output folders of `sva bench`")
+        if path.resolve() in seen:
+            sys.exit(f"{d} is given twice: give each run once")
+        seen.add(path.resolve())
         run = EvalResults.from_json(path)
+        if "sva" not in run.arms:
+            sys.exit(f"{path} has no 'sva' arm (arms: {run.arms}): nothing to compare against")
         pooled = pooled + EvalResults(replace(r, task=f"{d}/{r.task}") for r in run.records)
     print(f"{len(dirs)} runs, {len(pooled.select('sva'))} SVA episodes\n")
-    print("| arm | success | episodes | sva minus it | 95% paired CI | only sva | only it |")
-    print("|---|---:|---:|---:|---|---:|---:|")
+    print("| arm | success | episodes | sva minus it | 95% paired CI | pairs | only sva | only it |")
+    print("|---|---:|---:|---:|---|---:|---:|---:|")
     for arm in pooled.arms:
         rate, n = pooled.success_rate(arm), len(pooled.select(arm))
         if arm == "sva":
-            print(f"| sva | {rate:.3f} | {n} | | | | |")
+            print(f"| sva | {rate:.3f} | {n} | | | | | |")
             continue
         d = pooled.paired("sva", arm)
         print(f"| {arm} | {rate:.3f} | {n} | {d['diff']:+.3f} | [{d['low']:+.3f}, {d['high']:+.3f}] "
-              f"| {d['wins']} | {d['losses']} |")
+              f"| {d['pairs']} | {d['wins']} | {d['losses']} |")
 
 
 if __name__ == "__main__":

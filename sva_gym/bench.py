@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -80,9 +80,9 @@ class Settings:
     lambda_u_grid: tuple[float, ...] = (0.0, 0.1, 0.5, 2.0)
     lambda_p_grid: tuple[float, ...] = (0.1,)
     # how the sweep picks: "best" (highest validation success; ties go to lambda_u/lambda_p) or
-    # "paired" (the least regularised grid point unless another beats it with a 95% paired
-    # interval above 0 on the same validation episodes; choose_lambdas)
-    lambda_select: str = "best"
+    # "paired" (the least regularised grid point unless other points beat it with a 95% paired
+    # interval above 0 on the same validation episodes, then the best of those; choose_lambdas)
+    lambda_select: Literal["best", "paired"] = "best"
     oracle_depth: int = 2
     eval_repeats: int = 1  # episodes per held-out seed, each with its own policy stream
     arms: tuple[str, ...] = ARMS
@@ -175,18 +175,22 @@ def choose_lambdas(rows: list[dict], results: EvalResults, *, rule: str = "best"
     """``(lambda_u, lambda_p)`` from a validation sweep (rows as ``_lambda_sweep`` writes them).
 
     ``"best"``: the highest validation success; a tie goes to ``default`` if it is a grid point.
-    ``"paired"``: the least regularised grid point (smallest lambda_u, then lambda_p) unless the
-    best one beats it by a 95% paired-bootstrap interval above 0 over the same validation
-    episodes (:meth:`EvalResults.paired`). A sweep of a few dozen episodes per setting picks
-    noise with ``"best"``; ``"paired"`` moves off the plain Q-value only on evidence. Each
-    row gets ``vs_reference`` (the paired difference) under ``"paired"``.
+    ``"paired"``: the least regularised grid point (smallest lambda_u, then lambda_p) unless
+    other settings beat it with a 95% paired-bootstrap interval above 0 over the same
+    validation episodes (:meth:`EvalResults.paired`); then the one of those with the highest
+    validation success. Each row gets ``vs_reference`` (its paired difference). A sweep of a
+    few dozen episodes per setting picks noise with ``"best"``; ``"paired"`` moves off the
+    plain Q-value only on evidence. It is a screen, not a corrected test: with several
+    settings against one reference, a chance interval above 0 is more likely than 5%.
     """
     if rule not in ("best", "paired"):
         raise ValueError(f"unknown lambda_select {rule!r}; expected 'best' or 'paired'")
     if not rows:
-        raise ValueError("no lambda sweep rows to choose from (empty lambda grids?)")
-    best = max(rows, key=lambda r: (r["val_success"], (r["lambda_u"], r["lambda_p"]) == default))
+        raise ValueError("no lambda sweep rows to choose from: give lambda_u_grid and "
+                         "lambda_p_grid at least one value each, or no val_seeds (no sweep)")
     if rule == "best":
+        best = max(rows, key=lambda r: (r["val_success"],
+                                        (r["lambda_u"], r["lambda_p"]) == default))
         return best["lambda_u"], best["lambda_p"]
     ref = min(rows, key=lambda r: (r["lambda_u"], r["lambda_p"]))
     for r in rows:
@@ -194,8 +198,10 @@ def choose_lambdas(rows: list[dict], results: EvalResults, *, rule: str = "best"
             d = results.paired(r["arm"], ref["arm"])
             r["vs_reference"] = {k: round(d[k], 4) if isinstance(d[k], float) else d[k]
                                  for k in ("diff", "low", "high", "wins", "losses")}
-    if best is not ref and best["vs_reference"]["low"] > 0:
-        return best["lambda_u"], best["lambda_p"]
+    better = [r for r in rows if r is not ref and r["vs_reference"]["low"] > 0]
+    if better:
+        top = max(better, key=lambda r: (r["val_success"], r["vs_reference"]["low"]))
+        return top["lambda_u"], top["lambda_p"]
     return ref["lambda_u"], ref["lambda_p"]
 
 
@@ -208,10 +214,13 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     unknown = sorted(set(s.arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
-    env = make_env()
-    search_seeds, held = split_seeds(s.seeds, s.split)
     if s.lambda_select not in ("best", "paired"):
         raise ValueError(f"unknown lambda_select {s.lambda_select!r}; expected 'best' or 'paired'")
+    if s.val_seeds and not (s.lambda_u_grid and s.lambda_p_grid):
+        raise ValueError("the lambda sweep needs at least one value in lambda_u_grid and in "
+                         "lambda_p_grid; give both, or no val_seeds (no sweep)")
+    env = make_env()
+    search_seeds, held = split_seeds(s.seeds, s.split)
     if set(s.val_seeds) & set(held):
         raise ValueError(f"validation seeds {sorted(set(s.val_seeds) & set(held))} are held-out "
                          "seeds; tune lambdas on other seeds")
@@ -569,15 +578,20 @@ def render_report(report: dict[str, Any], out: Path) -> str:
         a2.legend(fontsize=7)
         _save(fig, out / "scale.png")
     if all("lambda_sweep" in t for t in tasks):
+        paired = any("vs_reference" in r for t in tasks for r in t["lambda_sweep"])
         lines += ["### lambda sweep (validation seeds, not held-out)", "",
-                  "| task | lambda_u | lambda_p | val success | episodes | minus the least "
-                  "regularised, paired 95% CI |", "|---|---:|---:|---:|---:|---|"]
+                  "| task | lambda_u | lambda_p | val success | episodes |"
+                  + (" minus the least regularised, paired 95% CI |" if paired else ""),
+                  "|---|---:|---:|---:|---:|" + ("---|" if paired else "")]
         for t in tasks:
             for r in t["lambda_sweep"]:
-                d = r.get("vs_reference")
-                vs = f"{d['diff']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]" if d else "-"
-                lines.append(f"| {t['task']} | {r['lambda_u']} | {r['lambda_p']} | "
-                             f"{r['val_success']:.2f} | {r['episodes']} | {vs} |")
+                row = (f"| {t['task']} | {r['lambda_u']} | {r['lambda_p']} | "
+                       f"{r['val_success']:.2f} | {r['episodes']} |")
+                if paired:
+                    d = r.get("vs_reference")
+                    row += (f" {d['diff']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}] |" if d
+                            else " (reference) |")
+                lines.append(row)
         rule = tasks[0].get("settings", {}).get("lambda_select", "best")
         lines += ["", f"Chosen by `lambda_select={rule!r}`" + (
             " (the least regularised setting unless another beats it with a paired interval "

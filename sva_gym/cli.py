@@ -217,7 +217,8 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
         rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon,
         search_prior=args.prior, gamma=args.gamma, c_puct=args.c_puct,
         max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
-        lambda_p=args.lambda_p, oracle_depth=args.oracle_depth, qmodel=hp,
+        lambda_p=args.lambda_p, lambda_select=args.lambda_select,
+        oracle_depth=args.oracle_depth, qmodel=hp,
         q_targets=args.q_targets, frequency=args.frequency,
         stop_on_success=not args.no_stop_on_success, success=args.success, **fixed,
     )
@@ -446,6 +447,10 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--n", type=positive_int, default=16, help="act-time candidates N")
         sp.add_argument("--lambda-u", type=float, default=0.1)
         sp.add_argument("--lambda-p", type=float, default=0.1)
+        sp.add_argument("--lambda-select", choices=("best", "paired"), default="best",
+                        help="how the --val-seeds sweep picks: the highest validation success, "
+                             "or the least regularised setting unless another beats it with a "
+                             "95%% paired interval above 0")
         sp.add_argument("--oracle-depth", type=int, default=2,
                         help="policy decisions the oracle rolls out after each candidate")
         sp.add_argument("--epochs", type=int, default=None, help="QModel epochs")

@@ -204,7 +204,7 @@ class PreferenceScorer:
             raise RuntimeError("this PreferenceScorer is not fitted; call fit(dataset)")
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"format": "sva-gym/preference", "version": 1, "info": self.info.to_json(),
+        torch.save({"format": "sva-gym/preference", "version": 2, "info": self.info.to_json(),
                     "settings": {k: getattr(self, k) for k in (
                         "hidden", "layers", "epochs", "lr", "batch_size", "min_gap",
                         "max_pairs_per_state", "root_only", "seed", "num_threads")},
@@ -219,6 +219,9 @@ class PreferenceScorer:
         if data.get("format") != "sva-gym/preference":
             raise ValueError(f"{path} is not a PreferenceScorer file (format "
                              f"{data.get('format')!r})")
+        if data.get("version", 1) not in (1, 2):  # 2 added root_only
+            raise ValueError(f"{path} is PreferenceScorer format version {data.get('version')}; "
+                             "this sva-gym reads versions 1 and 2: upgrade sva-gym to load it")
         self = cls(**data["settings"])
         self.info = DatasetInfo.from_json(data["info"])
         self.norm = {k: np.asarray(v) for k, v in data["norm"].items()}

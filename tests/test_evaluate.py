@@ -257,6 +257,15 @@ def test_preference_scorer_root_only_round_trips(tmp_path):
     cands = np.array([[-1.0], [1.0]])
     assert np.array_equal(back.predict(np.array([0.3]), cands)[0],
                           scorer.predict(np.array([0.3]), cands)[0])
+    import torch
+
+    data = torch.load(tmp_path / "pref.pt", weights_only=False)
+    del data["settings"]["root_only"]  # a file written before root_only existed
+    torch.save({**data, "version": 1}, tmp_path / "v1.pt")
+    assert not PreferenceScorer.load(tmp_path / "v1.pt").root_only
+    torch.save({**data, "version": 3}, tmp_path / "v3.pt")
+    with pytest.raises(ValueError, match="format version 3; this sva-gym reads versions 1 and 2"):
+        PreferenceScorer.load(tmp_path / "v3.pt")
 
 
 def test_preference_scorer_ranks_a_known_pair():
@@ -345,9 +354,13 @@ def test_cli_scale_and_calibrate(tmp_path, capsys):
     assert (tmp_path / "s" / "scale.png").exists()
     assert main(["calibrate", *CARTPOLE, *TINY, "--val-seeds", "100:101", "--calib-seeds", "1",
                  "--calib-decisions", "3", "--lambda-u-grid", "0,1", "--lambda-p-grid", "0",
-                 "--out", str(tmp_path / "c")]) == 0
+                 "--lambda-select", "paired", "--out", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
     assert "lambda sweep" in out and "Calibration" in out
+    assert "Chosen by `lambda_select='paired'`" in out
+    task = json.loads((tmp_path / "c" / "results.json").read_text())["tasks"][0]
+    assert task["settings"]["lambda_select"] == "paired"
+    assert "vs_reference" in task["lambda_sweep"][1]
 
 
 def test_cli_eval_with_a_trained_q(tmp_path, capsys):
@@ -378,7 +391,7 @@ def test_cli_errors(capsys):
     ["bench", "metaworld", "--max-decisions", "0", "--out", "x"],
     ["eval", *CARTPOLE, *TINY, "--max-decisions", "0", "--out", "x"],
     ["search", *CARTPOLE, "--seeds", "0", "--out", "x", "--max-decisions", "-1"],
-    ["passk", *CARTPOLE, "--seeds", "0", "--max-decisions", "0"],
+    ["passk", *CARTPOLE, "--seeds", "0", "--max-decisions", "0", "--json", "x"],
     ["eval", *CARTPOLE, *TINY, "--n", "0", "--out", "x"],
     ["search", *CARTPOLE, "--seeds", "0", "--out", "x", "--num-simulations", "0"],
     ["bench", "metaworld", "--jobs", "0", "--out", "x"],
@@ -509,3 +522,26 @@ def test_choose_lambdas_paired_needs_evidence_to_leave_the_plain_q_value():
         choose_lambdas(rows, res, rule="median")
     with pytest.raises(ValueError, match="unknown lambda_select 'median'"):
         run_task(CorridorEnv, Uniform(2), Settings(lambda_select="median"))
+
+
+def test_run_task_paired_lambda_choice_end_to_end(tmp_path):
+    from dataclasses import replace
+
+    from sva_gym.bench import render_report
+
+    s = Settings(seeds=(0, 1, 2, 3, 4), val_seeds=(10, 11, 12), num_candidates=2,
+                 num_simulations=6, rollout_depth=2, arms=("sva",), lambda_u_grid=(0.0, 0.5),
+                 lambda_p_grid=(0.0,), lambda_select="paired", qmodel={"epochs": 2})
+    out = run_task(CorridorEnv, Uniform(2), s, task="corridor", log=lambda m: None)
+    ref, other = out["lambda_sweep"]
+    assert (ref["lambda_u"], other["lambda_u"]) == (0.0, 0.5) and "vs_reference" not in ref
+    d = other["vs_reference"]
+    assert d["low"] <= d["diff"] <= d["high"] and d["wins"] + d["losses"] <= other["episodes"]
+    expect = (0.5, 0.0) if d["low"] > 0 else (0.0, 0.0)
+    assert (out["lambda_used"]["lambda_u"], out["lambda_used"]["lambda_p"]) == expect
+    text = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
+                          "tasks": [out]}, tmp_path)
+    assert "minus the least regularised, paired 95% CI" in text and "(reference)" in text
+    assert "Chosen by `lambda_select='paired'`" in text
+    with pytest.raises(ValueError, match="at least one value in lambda_u_grid and in lambda_p_grid"):
+        run_task(CorridorEnv, Uniform(2), replace(s, lambda_u_grid=()))

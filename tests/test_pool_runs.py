@@ -28,9 +28,16 @@ def test_pool_runs_keeps_runs_on_the_same_seeds_apart(tmp_path, capsys):
     assert "2 runs, 4 SVA episodes" in out
     # 4 pairs (run b alone would give +0.00): differences 1, 0, -1, 1 -> +0.25
     assert "| base | 0.500 | 4 | +0.250 |" in out and "| sva | 0.750 | 4 |" in out
+    assert "| 4 | 2 | 1 |" in out  # pairs, only sva, only base
 
 
-def test_pool_runs_names_a_folder_without_arms_json(tmp_path):
+def test_pool_runs_refuses_bad_folders(tmp_path):
     main = runpy.run_path(str(SCRIPT))["main"]
     with pytest.raises(SystemExit, match="arms.json not found"):
         main([str(tmp_path)])
+    a = _run(tmp_path, "a", {"sva": [1], "base": [0]})
+    with pytest.raises(SystemExit, match="is given twice"):
+        main([a, a + "/"])
+    b = _run(tmp_path, "b", {"base": [0]})
+    with pytest.raises(SystemExit, match="has no 'sva' arm"):
+        main([b])

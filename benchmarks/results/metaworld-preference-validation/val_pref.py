@@ -43,10 +43,10 @@ for task in sys.argv[1].split(","):
     sweep, sweep_results = _lambda_sweep(env, pol, q, S, task, "kde")
     lu, lp = choose_lambdas(sweep, sweep_results, rule="best", default=(S.lambda_u, S.lambda_p))
     arms = [BaseArm(pol)]
-    for lu in S.lambda_u_grid:
-        for lp in S.lambda_p_grid:
-            arms.append(BestOfNArm(pol, q, n=S.n, lambda_u=lu, lambda_p=lp, frequency="kde",
-                                   name=f"sva_u{lu}_p{lp}"))
+    for u in S.lambda_u_grid:
+        for p in S.lambda_p_grid:
+            arms.append(BestOfNArm(pol, q, n=S.n, lambda_u=u, lambda_p=p, frequency="kde",
+                                   name=f"sva_u{u}_p{p}"))
     arms += [BestOfNArm(pol, pref, n=S.n, lambda_u=0.0, lambda_p=0.0, name="pref"),
              BestOfNArm(pol, pref_root, n=S.n, lambda_u=0.0, lambda_p=0.0, name="pref_root")]
     res = evaluate_arms(env, pol, arms, VAL2, task=task, stop_on_success=True, policy_seed=1,
