@@ -53,6 +53,8 @@ __all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas
 # RoboTwin preference baseline
 ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root", "oracle")
 
+LAMBDA_RULES = ("best", "paired")  # Settings.lambda_select, choose_lambdas(rule=)
+
 
 @dataclass(frozen=True)
 class Settings:
@@ -170,6 +172,11 @@ def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str,
     return rows, results
 
 
+def _check_rule(rule: str) -> None:
+    if rule not in LAMBDA_RULES:
+        raise ValueError(f"unknown lambda_select {rule!r}; expected one of {list(LAMBDA_RULES)}")
+
+
 def choose_lambdas(rows: list[dict], results: EvalResults, *, rule: str = "best",
                    default: tuple[float, float] = (0.1, 0.1)) -> tuple[float, float]:
     """``(lambda_u, lambda_p)`` from a validation sweep (rows as ``_lambda_sweep`` writes them).
@@ -183,8 +190,7 @@ def choose_lambdas(rows: list[dict], results: EvalResults, *, rule: str = "best"
     plain Q-value only on evidence. It is a screen, not a corrected test: with several
     settings against one reference, a chance interval above 0 is more likely than 5%.
     """
-    if rule not in ("best", "paired"):
-        raise ValueError(f"unknown lambda_select {rule!r}; expected 'best' or 'paired'")
+    _check_rule(rule)
     if not rows:
         raise ValueError("no lambda sweep rows to choose from: give lambda_u_grid and "
                          "lambda_p_grid at least one value each, or no val_seeds (no sweep)")
@@ -214,8 +220,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     unknown = sorted(set(s.arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
-    if s.lambda_select not in ("best", "paired"):
-        raise ValueError(f"unknown lambda_select {s.lambda_select!r}; expected 'best' or 'paired'")
+    _check_rule(s.lambda_select)
     if s.val_seeds and not (s.lambda_u_grid and s.lambda_p_grid):
         raise ValueError("the lambda sweep needs at least one value in lambda_u_grid and in "
                          "lambda_p_grid; give both, or no val_seeds (no sweep)")
@@ -594,8 +599,9 @@ def render_report(report: dict[str, Any], out: Path) -> str:
                 lines.append(row)
         rule = tasks[0].get("settings", {}).get("lambda_select", "best")
         lines += ["", f"Chosen by `lambda_select={rule!r}`" + (
-            " (the least regularised setting unless another beats it with a paired interval "
-            "above 0)" if rule == "paired" else " (the highest validation success)") + "."]
+            " (the least regularised setting unless others beat it with a paired interval "
+            "above 0, then the best of those)" if rule == "paired"
+            else " (the highest validation success)") + "."]
         lines += ["", "Used: " + ", ".join(
             f"{t['task']} lambda_u={t['lambda_used']['lambda_u']} "
             f"lambda_p={t['lambda_used']['lambda_p']}" for t in tasks), ""]
