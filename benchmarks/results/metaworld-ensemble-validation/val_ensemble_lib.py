@@ -24,12 +24,12 @@ def suite_policy(task):
                             bias_weight=sp.bias_weight)
 
 
-def cached_search(env, pol, task, settings, cache):
-    """Search seeds 0-11 with ``settings`` -> (dataset, env steps), kept in ``cache`` (+ ``.steps``)."""
+def cached_search(env, pol, task, settings, cache, seeds=range(12)):
+    """Search ``seeds`` (0-11) with ``settings`` -> (dataset, env steps), kept in ``cache`` (+ ``.steps``)."""
     if os.path.exists(cache + ".steps"):
         with open(cache + ".steps") as f:
             return ValueDataset.load(cache), json.load(f)
-    ds, st = search_dataset(env, pol, list(range(12)), settings, task=task)
+    ds, st = search_dataset(env, pol, list(seeds), settings, task=task)
     ds.save(cache)
     with open(cache + ".steps", "w") as f:
         json.dump(st["env_steps"], f)

@@ -10,8 +10,6 @@ networks, lambdas 0) and the preference scorer on every node's pairs, fitted as
 ``sva bench`` fits them; best-of-8 on validation seeds 540-555 x 2 policy streams (round 4's
 seeds and streams, so draw A's rows repeat round 4's, a check).
 """
-import json
-import os
 import sys
 import time
 import warnings
@@ -19,9 +17,9 @@ import warnings
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import record, suite_policy  # noqa: E402
+from val_ensemble_lib import cached_search, record, suite_policy  # noqa: E402
 
-from sva_gym.bench import PROFILES, search_dataset  # noqa: E402
+from sva_gym.bench import PROFILES  # noqa: E402
 from sva_gym.dataset import ValueDataset  # noqa: E402
 from sva_gym.evaluate import BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
@@ -31,22 +29,12 @@ S = PROFILES["quick-v7"]
 VAL2 = list(range(540, 556))
 
 
-def searched(env, pol, task, seeds, cache):
-    if os.path.exists(cache + ".steps"):
-        return ValueDataset.load(cache)
-    ds, st = search_dataset(env, pol, seeds, S, task=task)
-    ds.save(cache)
-    with open(cache + ".steps", "w") as f:
-        json.dump(st["env_steps"], f)
-    return ds
-
-
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
-    a = searched(env, pol, task, list(range(12)), f"/tmp/ds12s24uniform_{task}")
-    b = searched(env, pol, task, list(range(12, 24)), f"/tmp/ds12s24uniformB_{task}")
+    a, _ = cached_search(env, pol, task, S, f"/tmp/ds12s24uniform_{task}")
+    b, _ = cached_search(env, pol, task, S, f"/tmp/ds12s24uniformB_{task}", seeds=range(12, 24))
     t_search = time.time() - t0
     arms = []
     sizes = {}
