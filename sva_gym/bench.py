@@ -54,6 +54,7 @@ __all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas
 ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root", "oracle")
 
 LAMBDA_RULES = ("best", "paired")  # Settings.lambda_select, choose_lambdas(rule=)
+SCALE_SCORERS = ("sva", "preference")  # Settings.scale_scorers: who the scaling sweep runs
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,9 @@ class Settings:
     eval_repeats: int = 1  # episodes per held-out seed, each with its own policy stream
     arms: tuple[str, ...] = ARMS
     scale_ns: tuple[int, ...] = ()  # empty: no scaling sweep
+    # scorers of the scaling sweep: "sva" (its arms are "N=8", ...) and "preference" (the
+    # all-node preference scorer, lambdas 0; "preference N=8", ...)
+    scale_scorers: tuple[str, ...] = ("sva",)
     calib_seeds: int = 0  # held-out seeds searched for calibration (0: skip)
     calib_decisions: int = 10
     qmodel: dict[str, Any] = field(default_factory=dict)
@@ -221,6 +225,10 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
     _check_rule(s.lambda_select)
+    unknown = [x for x in s.scale_scorers if x not in SCALE_SCORERS]
+    if unknown or not s.scale_scorers:
+        raise ValueError(f"scale_scorers must name one or more of {list(SCALE_SCORERS)}, got "
+                         f"{list(s.scale_scorers)}")
     if s.val_seeds and not (s.lambda_u_grid and s.lambda_p_grid):
         raise ValueError("the lambda sweep needs at least one value in lambda_u_grid and in "
                          "lambda_p_grid; give both, or no val_seeds (no sweep)")
@@ -285,8 +293,9 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
         models["no-mcts"] = new_q().fit(targets(ds_mc))
         stage("no_mcts_data_and_fit", t0)
+    scaled_preference = bool(s.scale_ns) and "preference" in s.scale_scorers
     for arm, root_only in (("preference", False), ("preference-root", True)):
-        if arm in s.arms:
+        if arm in s.arms or (arm == "preference" and scaled_preference):
             t0 = time.perf_counter()
             models[arm] = PreferenceScorer(seed=getattr(q, "q", q).config.seed,
                                            root_only=root_only).fit(ds)
@@ -327,9 +336,15 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         stage("arms", t0)
     if s.scale_ns:
         t0 = time.perf_counter()
-        arms = [BestOfNArm(policy, q, n=n, lambda_u=lu, lambda_p=lp, frequency=freq,
-                           name=f"N={n}")
-                for n in s.scale_ns]
+        arms = []
+        for scorer in s.scale_scorers:
+            if scorer == "sva":
+                arms += [BestOfNArm(policy, q, n=n, lambda_u=lu, lambda_p=lp, frequency=freq,
+                                    name=f"N={n}") for n in s.scale_ns]
+            else:
+                arms += [BestOfNArm(policy, models["preference"], n=n, lambda_u=0.0,
+                                    lambda_p=0.0, name=f"preference N={n}")
+                         for n in s.scale_ns]
         res = evaluate_arms(env, policy, arms, held, success=s.success, task=task,
                             max_decisions=s.max_decisions, stop_on_success=s.stop_on_success,
                             policy_seed=3)
@@ -425,7 +440,9 @@ PROFILES: dict[str, Settings] = {
     # 6 search / 4 held-out seeds per task: quick-v7 with the "paired" lambda choice (its
     # per-task sweep of 24 validation episodes per setting picked lambda_p = 3, which costs
     # 10-12 points on validation seeds, on noise; BENCHMARKS.md)
-    "quick": replace(_QUICK_V7, lambda_select="paired"),
+    # (its scaling sweep also runs the preference scorer: SVA's scale rows are unchanged; on
+    # validation seeds SVA fell at N = 32 where the preference scorer held, BENCHMARKS.md)
+    "quick": replace(_QUICK_V7, lambda_select="paired", scale_scorers=SCALE_SCORERS),
     # quick-v6 with 24 simulations per decision (about 3x its search; on held-back validation
     # states its Q picked the best candidate more often than the preference scorer did; first
     # run as "quick-24")
@@ -454,6 +471,7 @@ PROFILES: dict[str, Settings] = {
         calib_decisions=20, val_repeats=2,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
         qmodel=_DEEP_Q, search_prior="uniform", lambda_select="paired",
+        scale_scorers=SCALE_SCORERS,
     ),
 }
 
@@ -527,7 +545,8 @@ def _scale_rows(records: list[dict]) -> list[dict]:
     res = EvalResults.from_json(json.dumps({"format": "sva-gym/eval", "episodes": records}))
     rows = []
     for sm in res.summary():
-        rows.append({"N": int(sm.arm.split("=")[1]), "success": sm.rate, "low": sm.low,
+        rows.append({"scorer": "preference" if sm.arm.startswith("preference") else "sva",
+                     "N": int(sm.arm.split("=")[1]), "success": sm.rate, "low": sm.low,
                      "high": sm.high, "episodes": sm.episodes, "propose_ms": sm.propose_ms,
                      "score_ms": sm.score_ms, "total_ms": sm.choose_ms})
     return rows
@@ -561,25 +580,38 @@ def render_report(report: dict[str, Any], out: Path) -> str:
                   res.paired_markdown("sva"), ""]
     if all("scale" in t for t in tasks):
         rows = _scale_rows(sum((t["scale"] for t in tasks), []))
-        lines += ["### Test-time scaling (SVA, held-out seeds, all tasks pooled)", "",
-                  "| N | success | 95% CI | episodes | propose ms | score ms | total ms |",
-                  "|---:|---:|---|---:|---:|---:|---:|"]
-        lines += [f"| {r['N']} | {r['success']:.2f} | [{r['low']:.2f}, {r['high']:.2f}] | "
+        scorers = list(dict.fromkeys(r["scorer"] for r in rows))
+        names = {"sva": "SVA", "preference": "the preference scorer"}
+        many = len(scorers) > 1
+        lines += [f"### Test-time scaling ({' and '.join(names[x] for x in scorers)}, held-out "
+                  "seeds, all tasks pooled)", "",
+                  ("| scorer " if many else "")
+                  + "| N | success | 95% CI | episodes | propose ms | score ms | total ms |",
+                  ("|---" if many else "") + "|---:|---:|---|---:|---:|---:|---:|"]
+        lines += [(f"| {r['scorer']} " if many else "")
+                  + f"| {r['N']} | {r['success']:.2f} | [{r['low']:.2f}, {r['high']:.2f}] | "
                   f"{r['episodes']} | {r['propose_ms']:.2f} | {r['score_ms']:.2f} | "
                   f"{r['total_ms']:.2f} |" for r in rows]
         lines.append("")
         plt = _pyplot()
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(8, 3.2))
-        ns = [r["N"] for r in rows]
-        a1.errorbar(ns, [r["success"] for r in rows],
-                    yerr=[[r["success"] - r["low"] for r in rows],
-                          [r["high"] - r["success"] for r in rows]], marker="o", capsize=2)
+        for scorer in scorers:
+            mine = [r for r in rows if r["scorer"] == scorer]
+            a1.errorbar([r["N"] for r in mine], [r["success"] for r in mine],
+                        yerr=[[r["success"] - r["low"] for r in mine],
+                              [r["high"] - r["success"] for r in mine]], marker="o", capsize=2,
+                        label=names[scorer])
         a1.set(xscale="log", xlabel="N", ylabel="success", ylim=(0, 1.02), title="success vs N")
         a1.set_xscale("log", base=2)
-        a2.bar([str(n) for n in ns], [r["propose_ms"] for r in rows], label="proposal")
-        a2.bar([str(n) for n in ns], [r["score_ms"] for r in rows],
-               bottom=[r["propose_ms"] for r in rows], label="scoring")
-        a2.set(xlabel="N", ylabel="ms per decision", title="latency vs N")
+        if many:
+            a1.legend(fontsize=7)
+        first = [r for r in rows if r["scorer"] == scorers[0]]
+        ns = [r["N"] for r in first]
+        a2.bar([str(n) for n in ns], [r["propose_ms"] for r in first], label="proposal")
+        a2.bar([str(n) for n in ns], [r["score_ms"] for r in first],
+               bottom=[r["propose_ms"] for r in first], label="scoring")
+        a2.set(xlabel="N", ylabel="ms per decision",
+               title=f"latency vs N ({names[scorers[0]]})" if many else "latency vs N")
         a2.legend(fontsize=7)
         _save(fig, out / "scale.png")
     if all("lambda_sweep" in t for t in tasks):

@@ -298,7 +298,8 @@ def _cmd_scale(args: argparse.Namespace) -> int:
     ns = tuple(int(x) for x in args.ns.split(","))
     if not ns or min(ns) < 1:
         raise ValueError(f"--ns must be positive integers like 1,2,4, got {args.ns!r}")
-    _run_pipeline(args, _pipeline_settings(args, arms=(), scale_ns=ns))
+    scorers = tuple(x.strip() for x in args.scorers.split(",") if x.strip())
+    _run_pipeline(args, _pipeline_settings(args, arms=(), scale_ns=ns, scale_scorers=scorers))
     return 0
 
 
@@ -476,6 +477,10 @@ def _parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("scale", help="success and latency of SVA against N")
     pipeline_args(sc, "all seeds: search on the first 3/5, sweep N on the rest")
     sc.add_argument("--ns", default="1,2,4,8,16,32", help="values of N")
+    sc.add_argument("--scorers", default="sva",
+                    help="comma-separated, some of sva,preference: also sweep the preference "
+                         "scorer (fitted on the same searched data) to see which keeps paying "
+                         "with N")
     sc.set_defaults(fn=_cmd_scale)
 
     ca = sub.add_parser("calibrate", help="Q-ensemble spread vs error; lambda_u/lambda_p sweep")

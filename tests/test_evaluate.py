@@ -446,7 +446,10 @@ def test_bench_profiles_and_q_inputs():
     assert replace(PROFILES["quick-v5"], qmodel={}) == replace(PROFILES["quick-v4"], qmodel={})
     assert PROFILES["quick-v6"] == replace(PROFILES["quick-v5"], search_prior="uniform")
     assert PROFILES["quick-v7"] == replace(PROFILES["quick-v6"], num_simulations=24)
-    assert PROFILES["quick"] == replace(PROFILES["quick-v7"], lambda_select="paired")
+    assert PROFILES["quick"] == replace(PROFILES["quick-v7"], lambda_select="paired",
+                                        scale_scorers=("sva", "preference"))
+    assert PROFILES["quick-v7"].scale_scorers == ("sva",)
+    assert PROFILES["full"].scale_scorers == ("sva", "preference")
     assert PROFILES["quick-v7"].lambda_select == "best" and PROFILES["full"].lambda_select == "paired"
     assert PROFILES["quick-v5"].search_prior == "auto"
     assert {t.noise for t in SUITES["metaworld"]} == {"chunk"}
@@ -545,3 +548,47 @@ def test_run_task_paired_lambda_choice_end_to_end(tmp_path):
     assert "Chosen by `lambda_select='paired'`" in text
     with pytest.raises(ValueError, match="at least one value in lambda_u_grid and in lambda_p_grid"):
         run_task(CorridorEnv, Uniform(2), replace(s, lambda_u_grid=()))
+
+
+def test_scale_sweep_of_both_scorers(tmp_path):
+    from dataclasses import replace
+
+    from sva_gym.bench import render_report
+
+    s = Settings(seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, rollout_depth=2,
+                 arms=(), scale_ns=(1, 2), qmodel={"epochs": 2})
+    only = run_task(CorridorEnv, Uniform(2), s, task="corridor", log=lambda m: None)
+    both = run_task(CorridorEnv, Uniform(2), replace(s, scale_scorers=("sva", "preference")),
+                    task="corridor", log=lambda m: None)
+    assert {r["arm"] for r in only["scale"]} == {"N=1", "N=2"}
+    assert {r["arm"] for r in both["scale"]} == {"N=1", "N=2", "preference N=1", "preference N=2"}
+    assert both["preference"]["pairs"] > 0 and "preference" not in only
+    # the preference sweep is extra arms on the same episodes: SVA's own rows do not move
+    outcome = lambda recs: [(r["arm"], r["seed"], r["success"], r["length"]) for r in recs]  # noqa: E731
+    assert outcome(only["scale"]) == outcome([r for r in both["scale"] if r["arm"].startswith("N=")])
+    text = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
+                          "tasks": [both]}, tmp_path)
+    assert "Test-time scaling (SVA and the preference scorer" in text
+    assert "| scorer | N | success |" in text
+    rows = [line for line in text.splitlines() if line.startswith(("| sva |", "| preference |"))]
+    assert [line.split(" | ")[:2] for line in rows] == [
+        ["| sva", "1"], ["| sva", "2"], ["| preference", "1"], ["| preference", "2"]]
+    assert (tmp_path / "scale.png").exists()
+    single = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
+                            "tasks": [only]}, tmp_path)
+    assert "| scorer |" not in single and "| N | success |" in single
+    with pytest.raises(ValueError, match=r"scale_scorers must name one or more of \['sva', "
+                                         r"'preference'\], got \['oracle'\]"):
+        run_task(CorridorEnv, Uniform(2), replace(s, scale_scorers=("oracle",)))
+
+
+def test_cli_scale_scorers(tmp_path, capsys):
+    assert main(["scale", *CARTPOLE, *TINY, "--ns", "1,2", "--scorers", "sva,preference",
+                 "--out", str(tmp_path / "s")]) == 0
+    assert "| scorer | N | success |" in capsys.readouterr().out
+    task = json.loads((tmp_path / "s" / "results.json").read_text())["tasks"][0]
+    assert {r["arm"] for r in task["scale"]} == {"N=1", "N=2", "preference N=1", "preference N=2"}
+    assert main(["scale", *CARTPOLE, *TINY, "--scorers", "sva,magic",
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "scale_scorers must name one or more of" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -42,12 +42,15 @@ def test_profile_runs_every_stage(tmp_path, profile):
     for arm in res.arms:
         episodes = [r for r in res.records if r.arm == arm]
         assert len(episodes) == per_arm and all(r.decisions <= 4 for r in episodes)
-    assert {r["arm"] for r in task["scale"]} == {f"N={n}" for n in settings.scale_ns}
+    names = {"sva": "N={}", "preference": "preference N={}"}
+    assert {r["arm"] for r in task["scale"]} == {
+        names[x].format(n) for x in settings.scale_scorers for n in settings.scale_ns}
     assert task["lambda_used"]["lambda_u"] in settings.lambda_u_grid
     assert task["lambda_used"]["lambda_p"] in settings.lambda_p_grid
     for name in ("report.md", "results.json", "arms.png", "passk.png", "scale.png"):
         assert (tmp_path / name).stat().st_size > 0
-    assert "### Arms on held-out seeds" in (tmp_path / "report.md").read_text()
+    text = (tmp_path / "report.md").read_text()
+    assert "### Arms on held-out seeds" in text and "| scorer | N | success |" in text
 
 
 def test_cli_bench_caps_decisions(tmp_path, capsys):

@@ -8,8 +8,8 @@ real look-ahead (`val_n_oracle.py`) holds: among 32 proposals the argmax lands o
 candidates that overshoot the right mode (on push, 1.4 candidate-stds off the mean in x
 against 1.0 for the preference scorer's pick). The lambda_p term of the benchmark is a
 kernel density among the N with a bandwidth of the median pairwise distance: its range over
-the N is 0.35-0.74 (Q's is 4.4-5.6), and it favours the frequent wrong mode. The policy's
-``log_prob`` (here the mixture density) penalises the tails of each mode and favours the
+the N is 0.41-0.68 (Q's is 4.0-5.4, `diag_picks.py`), and it favours the frequent wrong
+mode. The policy's ``log_prob`` (here the mixture density) penalises the tails of each mode and favours the
 frequent mode by only log(0.6 / 0.4) = 0.4. Per task, the same fits as `val_n.py` (same
 caches and seeds, so the same models): SVA (lambda_u 0) with lambda_p * log_prob for lambda_p
 0.1, 0.3 and 1, and the preference scorer with lambda_p 0.3 (a check of where a gain comes
