@@ -63,3 +63,22 @@ def evaluate_and_record(env, pol, arms, head, t0, out):
     res = evaluate_arms(env, pol, arms, VAL, task=head["task"], stop_on_success=True, policy_seed=1, repeats=2)
     record({**head, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
             **{a: res.success_rate(a) for a in res.arms}}, out)
+
+
+VAL2 = list(range(540, 556))  # the validation seeds of rounds 4 and 5, each played with 2 streams
+
+
+def cached_draws(env, pol, task, settings, prefix="/tmp/ds12s24uniform"):
+    """Two searched draws of ``task``: A = seeds 0-11 (``{prefix}_TASK``), B = seeds 12-23
+    (``{prefix}B_TASK``) -> ``{"A": (dataset, env steps), "B": ...}``; round 4's by default."""
+    return {"A": cached_search(env, pol, task, settings, f"{prefix}_{task}"),
+            "B": cached_search(env, pol, task, settings, f"{prefix}B_{task}", seeds=range(12, 24))}
+
+
+def record_episodes(env, pol, arms, task, t0, out, **head):
+    """Every arm on VAL2 x 2 streams; record task, ``head``, total seconds (from ``t0``), the
+    success per arm and every episode's outcome."""
+    res = evaluate_arms(env, pol, arms, VAL2, task=task, stop_on_success=True, policy_seed=1, repeats=2)
+    record({"task": task, **head, "seconds": round(time.time() - t0),
+            **{a: res.success_rate(a) for a in res.arms},
+            "episodes": {a: [int(e.success) for e in res.select(a)] for a in res.arms}}, out)

@@ -16,7 +16,7 @@ import numpy as np
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import cached_search, suite_policy  # noqa: E402
+from val_ensemble_lib import cached_draws, suite_policy  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
 from sva_gym.evaluate import advantage_targets, kde_log_frequency  # noqa: E402
@@ -27,8 +27,7 @@ S = PROFILES["quick-v7"]
 task = sys.argv[1]
 pol = suite_policy(task)
 env = make_metaworld(task)
-a, _ = cached_search(env, pol, task, S, f"/tmp/ds12s24uniform_{task}")
-b, _ = cached_search(env, pol, task, S, f"/tmp/ds12s24uniformB_{task}", seeds=range(12, 24))
+(a, _), (b, _) = cached_draws(env, pol, task, S).values()
 q = QModel(**{"progress": False, **S.qmodel}).fit(advantage_targets(a))
 pref = PreferenceScorer(seed=q.config.seed).fit(a)
 states, seen = [], set()

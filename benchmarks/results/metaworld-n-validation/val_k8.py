@@ -19,40 +19,31 @@ from dataclasses import replace
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import cached_search, record, suite_policy  # noqa: E402
+from val_ensemble_lib import cached_draws, record_episodes, suite_policy  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
 S = replace(PROFILES["quick-v7"], num_candidates=8, num_simulations=32)
-VAL2 = list(range(540, 556))
 NS = (8, 16, 32)
 
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
-    draws, steps = {}, {}
-    for name, cache, seeds in (("A", f"/tmp/ds12k8s32_{task}", range(12)),
-                               ("B", f"/tmp/ds12k8s32B_{task}", range(12, 24))):
-        draws[name], steps[name] = cached_search(env, pol, task, S, cache, seeds=seeds)
+    draws = cached_draws(env, pol, task, S, prefix="/tmp/ds12k8s32")
     t_search = time.time() - t0
     arms, sizes = [], {}
-    for name, ds in draws.items():
+    for name, (ds, steps) in draws.items():
         q = QModel(**{"progress": False, **S.qmodel}).fit(advantage_targets(ds))
         pref = PreferenceScorer(seed=q.config.seed).fit(ds)
-        sizes[name] = {"samples": len(ds), "pairs": pref.num_pairs, "env_steps": steps[name]}
+        sizes[name] = {"samples": len(ds), "pairs": pref.num_pairs, "env_steps": steps}
         for n in NS:
             arms += [BestOfNArm(pol, q, n=n, lambda_u=0.0, lambda_p=0.0, name=f"sva_N{n}_{name}"),
                      BestOfNArm(pol, pref, n=n, lambda_u=0.0, lambda_p=0.0,
                                 name=f"pref_N{n}_{name}")]
-    fit_s = time.time() - t0 - t_search
-    res = evaluate_arms(env, pol, arms, VAL2, task=task, stop_on_success=True, policy_seed=1,
-                        repeats=2)
-    record({"task": task, "sizes": sizes, "search_seconds": round(t_search),
-            "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
-            **{x: res.success_rate(x) for x in res.arms},
-            "episodes": {x: [int(e.success) for e in res.select(x)] for x in res.arms}},
-           sys.argv[2])
+    record_episodes(env, pol, arms, task, t0, sys.argv[2], sizes=sizes,
+                    search_seconds=round(t_search),
+                    fit_seconds=round(time.time() - t0 - t_search))

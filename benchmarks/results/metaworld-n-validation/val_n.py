@@ -20,15 +20,14 @@ import warnings
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import cached_search, record, suite_policy  # noqa: E402
+from val_ensemble_lib import cached_draws, record_episodes, suite_policy  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
 S = PROFILES["quick-v7"]
-VAL2 = list(range(540, 556))
 NS = (8, 16, 32)
 LAMBDA_U = (0.0, 0.5, 1.0)
 
@@ -36,11 +35,8 @@ for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
-    draws = {"A": cached_search(env, pol, task, S, f"/tmp/ds12s24uniform_{task}")[0],
-             "B": cached_search(env, pol, task, S, f"/tmp/ds12s24uniformB_{task}",
-                                seeds=range(12, 24))[0]}
     arms = []
-    for name, ds in draws.items():
+    for name, (ds, _) in cached_draws(env, pol, task, S).items():
         q = QModel(**{"progress": False, **S.qmodel}).fit(advantage_targets(ds))
         pref = PreferenceScorer(seed=q.config.seed).fit(ds)
         for n in NS:
@@ -48,10 +44,4 @@ for task in sys.argv[1].split(","):
                                 name=f"sva_lu{lu:g}_N{n}_{name}") for lu in LAMBDA_U]
             arms.append(BestOfNArm(pol, pref, n=n, lambda_u=0.0, lambda_p=0.0,
                                    name=f"pref_N{n}_{name}"))
-    fit_s = time.time() - t0
-    res = evaluate_arms(env, pol, arms, VAL2, task=task, stop_on_success=True, policy_seed=1,
-                        repeats=2)
-    record({"task": task, "fit_seconds": round(fit_s), "seconds": round(time.time() - t0),
-            **{x: res.success_rate(x) for x in res.arms},
-            "episodes": {x: [int(e.success) for e in res.select(x)] for x in res.arms}},
-           sys.argv[2])
+    record_episodes(env, pol, arms, task, t0, sys.argv[2], fit_seconds=round(time.time() - t0))

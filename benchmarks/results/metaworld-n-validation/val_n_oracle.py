@@ -14,13 +14,12 @@ import warnings
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import record, suite_policy  # noqa: E402
+from val_ensemble_lib import record_episodes, suite_policy  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
-from sva_gym.evaluate import OracleArm, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import OracleArm  # noqa: E402
 
 S = PROFILES["quick-v7"]
-VAL2 = list(range(540, 556))
 
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
@@ -28,9 +27,4 @@ for task in sys.argv[1].split(","):
     t0 = time.time()
     arms = [OracleArm(pol, n=n, depth=d, gamma=S.gamma, name=f"oracle_d{d}_N{n}")
             for d in (1, 3) for n in (8, 16, 32)]
-    res = evaluate_arms(env, pol, arms, VAL2, task=task, stop_on_success=True, policy_seed=1,
-                        repeats=2)
-    record({"task": task, "seconds": round(time.time() - t0),
-            **{x: res.success_rate(x) for x in res.arms},
-            "episodes": {x: [int(e.success) for e in res.select(x)] for x in res.arms}},
-           sys.argv[2])
+    record_episodes(env, pol, arms, task, t0, sys.argv[2])

@@ -17,24 +17,22 @@ import warnings
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
 from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import cached_search, record, suite_policy  # noqa: E402
+from val_ensemble_lib import cached_draws, record_episodes, suite_policy  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
 from sva_gym.dataset import ValueDataset  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets, evaluate_arms  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
 from sva_gym.preference import PreferenceScorer  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
 S = PROFILES["quick-v7"]
-VAL2 = list(range(540, 556))
 
 
 for task in sys.argv[1].split(","):
     pol = suite_policy(task)
     env = make_metaworld(task)
     t0 = time.time()
-    a, _ = cached_search(env, pol, task, S, f"/tmp/ds12s24uniform_{task}")
-    b, _ = cached_search(env, pol, task, S, f"/tmp/ds12s24uniformB_{task}", seeds=range(12, 24))
+    (a, _), (b, _) = cached_draws(env, pol, task, S).values()
     t_search = time.time() - t0
     arms = []
     sizes = {}
@@ -44,9 +42,5 @@ for task in sys.argv[1].split(","):
         sizes[name] = {"samples": len(ds), "pairs": pref.num_pairs}
         arms += [BestOfNArm(pol, q, n=S.n, lambda_u=0.0, lambda_p=0.0, name=f"sva_{name}"),
                  BestOfNArm(pol, pref, n=S.n, lambda_u=0.0, lambda_p=0.0, name=f"pref_{name}")]
-    res = evaluate_arms(env, pol, arms, VAL2, task=task, stop_on_success=True, policy_seed=1,
-                        repeats=2)
-    record({"task": task, "sizes": sizes, "search_seconds": round(t_search),
-            "seconds": round(time.time() - t0), **{x: res.success_rate(x) for x in res.arms},
-            "episodes": {x: [int(e.success) for e in res.select(x)] for x in res.arms}},
-           sys.argv[2])
+    record_episodes(env, pol, arms, task, t0, sys.argv[2], sizes=sizes,
+                    search_seconds=round(t_search))
