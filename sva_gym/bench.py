@@ -225,10 +225,11 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
     _check_rule(s.lambda_select)
-    unknown = [x for x in s.scale_scorers if x not in SCALE_SCORERS]
-    if unknown or not s.scale_scorers:
-        raise ValueError(f"scale_scorers must name one or more of {list(SCALE_SCORERS)}, got "
-                         f"{list(s.scale_scorers)}")
+    unknown = ([s.scale_scorers] if isinstance(s.scale_scorers, str) else
+               [x for x in s.scale_scorers if x not in SCALE_SCORERS])
+    if unknown or not s.scale_scorers or len(set(s.scale_scorers)) != len(s.scale_scorers):
+        raise ValueError(f"scale_scorers must be a tuple of distinct names from "
+                         f"{list(SCALE_SCORERS)}, got {s.scale_scorers!r}")
     if s.val_seeds and not (s.lambda_u_grid and s.lambda_p_grid):
         raise ValueError("the lambda sweep needs at least one value in lambda_u_grid and in "
                          "lambda_p_grid; give both, or no val_seeds (no sweep)")

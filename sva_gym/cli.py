@@ -474,7 +474,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--json", help="also write every raw episode outcome here")
     e.set_defaults(fn=_cmd_eval)
 
-    sc = sub.add_parser("scale", help="success and latency of SVA against N")
+    sc = sub.add_parser("scale", help="success and latency against N (SVA, optionally the "
+                                      "preference scorer too)")
     pipeline_args(sc, "all seeds: search on the first 3/5, sweep N on the rest")
     sc.add_argument("--ns", default="1,2,4,8,16,32", help="values of N")
     sc.add_argument("--scorers", default="sva",

@@ -1,5 +1,6 @@
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -577,9 +578,34 @@ def test_scale_sweep_of_both_scorers(tmp_path):
     single = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
                             "tasks": [only]}, tmp_path)
     assert "| scorer |" not in single and "| N | success |" in single
-    with pytest.raises(ValueError, match=r"scale_scorers must name one or more of \['sva', "
-                                         r"'preference'\], got \['oracle'\]"):
-        run_task(CorridorEnv, Uniform(2), replace(s, scale_scorers=("oracle",)))
+    for bad in (("oracle",), ("sva", "sva"), (), "preference"):
+        with pytest.raises(ValueError, match=r"scale_scorers must be a tuple of distinct names "
+                                             r"from \['sva', 'preference'\], got " + re.escape(repr(bad))):
+            run_task(CorridorEnv, Uniform(2), replace(s, scale_scorers=bad))
+
+
+def test_scale_sweep_scores_with_the_preference_scorer(monkeypatch):
+    from dataclasses import replace
+
+    from sva_gym.preference import PreferenceScorer
+
+    calls = {"n": 0}
+    real = PreferenceScorer.predict
+
+    def counted(self, obs, candidates):
+        calls["n"] += 1
+        return real(self, obs, candidates)
+
+    monkeypatch.setattr(PreferenceScorer, "predict", counted)
+    s = Settings(seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, rollout_depth=2,
+                 arms=(), scale_ns=(2,), qmodel={"epochs": 2})
+    run_task(CorridorEnv, Uniform(2), s, task="corridor", log=lambda m: None)
+    assert calls["n"] == 0
+    out = run_task(CorridorEnv, Uniform(2), replace(s, scale_scorers=("preference",)),
+                   task="corridor", log=lambda m: None)
+    decisions = sum(r["decisions"] for r in out["scale"])
+    assert {r["arm"] for r in out["scale"]} == {"preference N=2"} and decisions > 0
+    assert calls["n"] == decisions  # one batched preference call per decision of its arm
 
 
 def test_cli_scale_scorers(tmp_path, capsys):
@@ -590,5 +616,5 @@ def test_cli_scale_scorers(tmp_path, capsys):
     assert {r["arm"] for r in task["scale"]} == {"N=1", "N=2", "preference N=1", "preference N=2"}
     assert main(["scale", *CARTPOLE, *TINY, "--scorers", "sva,magic",
                  "--out", str(tmp_path / "x")]) == 2
-    assert "scale_scorers must name one or more of" in capsys.readouterr().err
+    assert "scale_scorers must be a tuple of distinct names from" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
