@@ -63,6 +63,10 @@ class QModelConfig:
     patience: int = 10  # epochs without validation improvement before stopping
     grad_clip: float = 1.0
     bootstrap: bool = True
+    # with members > 1: member m is fitted on a bootstrap resample of the training *states*
+    # (seed ``seed + m``; every candidate of a drawn state comes along), so members differ
+    # where few states were searched and their spread can mark candidates off the data
+    bootstrap_states: bool = False
     min_visits: int = 1  # train on edges visited at least this often (1 = every visited edge)
     weight_by_visits: bool = False  # weight each sample's loss by its visit count
     head_loss_weight: float = 1.0
@@ -295,16 +299,25 @@ class QModel:
         sample_w = torch.from_numpy(
             visits / visits.mean() if cfg.weight_by_visits else np.ones(n, np.float32)
         )
-        pairs = None
-        if cfg.rank_loss_weight > 0:
-            found = preference_pairs(train, seed=cfg.seed)
-            pairs = torch.from_numpy(found) if len(found) else None
+
+        def rank_pairs(part: ValueDataset):
+            if cfg.rank_loss_weight <= 0:
+                return None
+            found = preference_pairs(part, seed=cfg.seed)
+            return torch.from_numpy(found) if len(found) else None
+
+        by_states = cfg.bootstrap_states and cfg.members > 1
+        pairs = None if by_states else rank_pairs(train)
         self.history = []
-        nets = [
-            self._fit_network(replace(cfg, seed=cfg.seed + m, members=1), x, y, xv, yv, sample_w,
-                              pairs, member=m)
-            for m in range(cfg.members)
-        ]
+        nets = []
+        for m in range(cfg.members):
+            xm, ym, wm, pm = x, y, sample_w, pairs
+            if by_states:  # member m: a bootstrap resample of the states
+                idx = self.state_resample(train, cfg.seed + m)
+                t = torch.from_numpy(idx)
+                xm, ym, wm, pm = x[t], y[t], sample_w[t], rank_pairs(train[idx])
+            nets.append(self._fit_network(replace(cfg, seed=cfg.seed + m, members=1), xm, ym, xv,
+                                          yv, wm, pm, member=m))
         if cfg.members == 1:
             self.net = nets[0]
         else:
@@ -312,6 +325,16 @@ class QModel:
             self.net.members = torch.nn.ModuleList(nets)
         self.net.eval()
         return self
+
+    @staticmethod
+    def state_resample(dataset: ValueDataset, seed: int) -> np.ndarray:
+        """Sample indices of a bootstrap resample of ``dataset``'s states (as many draws, with
+        replacement, as there are states; each drawn state brings all its candidates)."""
+        from sva_gym.targets import state_groups
+
+        groups = state_groups(dataset)
+        pick = np.random.default_rng(seed).integers(0, len(groups), len(groups))
+        return np.asarray([i for g in pick for i in groups[g]], np.int64)
 
     def _fit_network(self, cfg: QModelConfig, x, y, xv, yv, sample_w, pairs, *, member: int):
         """Train one network (``cfg.members == 1``) on normalised inputs; appends to history."""

@@ -171,3 +171,46 @@ def test_one_member_is_the_shared_backbone_model():
     b = sva_gym.QModel(epochs=2, progress=False, members=1).fit(ds)
     np.testing.assert_array_equal(a.predict_heads(obs[0], act[:3]), b.predict_heads(obs[0], act[:3]))
     assert hasattr(b.net, "ensemble")  # one backbone, its heads: the file layout of before
+
+
+def test_state_bootstrap_members_train_on_resampled_states(tmp_path, monkeypatch):
+    rng = np.random.default_rng(0)
+    samples = []
+    for i in range(40):  # 40 states with 3 candidates each
+        o = rng.uniform(-1, 1, 2)
+        for a in (-1.0, 0.0, 1.0):
+            samples.append(sva_gym.Sample(obs=o, action=np.array([a]), target=float(a * o[0] + i),
+                                          episode=i))
+    ds = sva_gym.ValueDataset(samples)
+    seen = []
+    real = sva_gym.QModel._fit_network
+
+    def spy(self, cfg, x, y, xv, yv, sample_w, pairs, *, member):
+        seen.append((member, y.numpy().copy(), None if pairs is None else pairs.numpy().copy()))
+        return real(self, cfg, x, y, xv, yv, sample_w, pairs, member=member)
+
+    monkeypatch.setattr(sva_gym.QModel, "_fit_network", spy)
+    kw = {"epochs": 2, "progress": False, "val_fraction": 0.0, "rank_loss_weight": 1.0}
+    q = sva_gym.QModel(members=3, bootstrap_states=True, **kw).fit(ds)
+    t = ds.targets()
+    tm, ts = float(q.norm["target_mean"]), float(q.norm["target_std"])
+    drawn = []
+    for m, y, pairs in seen:
+        idx = sva_gym.QModel.state_resample(ds, m)  # seed 0 + m
+        np.testing.assert_array_equal(idx, sva_gym.QModel.state_resample(ds, m))
+        assert len(idx) == 120 and len(y) == 120
+        # every drawn state brings its three candidates, in order
+        assert (idx.reshape(40, 3) == idx.reshape(40, 3)[:, :1] + np.arange(3)).all()
+        np.testing.assert_allclose(y, ((t[idx] - tm) / ts).astype(np.float32), rtol=1e-6)
+        # the rank pairs index the resample and put the higher target first
+        assert len(pairs) > 0 and (t[idx][pairs[:, 0]] > t[idx][pairs[:, 1]]).all()
+        drawn.append(set(idx.tolist()))
+    assert [m for m, *_ in seen] == [0, 1, 2] and drawn[0] != drawn[1] != drawn[2]
+    assert all(len(d) < 120 for d in drawn)  # a bootstrap leaves some states out
+    back = sva_gym.QModel.load(q.save(tmp_path / "q.pt"))
+    assert back.config.bootstrap_states is True
+    # off (the default), or with one member: every member sees every sample
+    seen.clear()
+    sva_gym.QModel(members=2, **kw).fit(ds)
+    sva_gym.QModel(members=1, bootstrap_states=True, **kw).fit(ds)
+    assert [len(y) for _, y, _ in seen] == [120, 120, 120]
