@@ -308,12 +308,16 @@ class QModel:
 
         by_states = cfg.bootstrap_states and cfg.members > 1
         pairs = None if by_states else rank_pairs(train)
+        if by_states:
+            from sva_gym.targets import state_groups
+
+            groups = state_groups(train)  # once: every member draws from the same states
         self.history = []
         nets = []
         for m in range(cfg.members):
             xm, ym, wm, pm = x, y, sample_w, pairs
             if by_states:  # member m: a bootstrap resample of the states
-                idx = self.state_resample(train, cfg.seed + m)
+                idx = self.state_resample(train, cfg.seed + m, groups=groups)
                 t = torch.from_numpy(idx)
                 xm, ym, wm, pm = x[t], y[t], sample_w[t], rank_pairs(train[idx])
             nets.append(self._fit_network(replace(cfg, seed=cfg.seed + m, members=1), xm, ym, xv,
@@ -327,12 +331,15 @@ class QModel:
         return self
 
     @staticmethod
-    def state_resample(dataset: ValueDataset, seed: int) -> np.ndarray:
+    def state_resample(dataset: ValueDataset, seed: int, *,
+                       groups: list[list[int]] | None = None) -> np.ndarray:
         """Sample indices of a bootstrap resample of ``dataset``'s states (as many draws, with
-        replacement, as there are states; each drawn state brings all its candidates)."""
-        from sva_gym.targets import state_groups
+        replacement, as there are states; each drawn state brings all its candidates).
+        ``groups``: the dataset's ``state_groups``, if already computed."""
+        if groups is None:
+            from sva_gym.targets import state_groups
 
-        groups = state_groups(dataset)
+            groups = state_groups(dataset)
         pick = np.random.default_rng(seed).integers(0, len(groups), len(groups))
         return np.asarray([i for g in pick for i in groups[g]], np.int64)
 
