@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 from sva_gym.adapters.experts import metaworld_expert
+from sva_gym.adapters.metaworld import make_metaworld
 
 from sva_gym.bench import PROFILES, SUITES, search_dataset
 from sva_gym.dataset import ValueDataset
@@ -73,6 +74,16 @@ def cached_draws(env, pol, task, settings, prefix="/tmp/ds12s24uniform"):
     (``{prefix}B_TASK``) -> ``{"A": (dataset, env steps), "B": ...}``; round 4's by default."""
     return {"A": cached_search(env, pol, task, settings, f"{prefix}_{task}"),
             "B": cached_search(env, pol, task, settings, f"{prefix}B_{task}", seeds=range(12, 24))}
+
+
+def searched_tasks(names, settings, prefix="/tmp/ds12s24uniform"):
+    """Per task of the comma-separated ``names``: ``(task, policy, env, t0, draws)`` with the
+    suite's policy, a fresh env, the start time and the task's :func:`cached_draws`."""
+    for task in names.split(","):
+        pol = suite_policy(task)
+        env = make_metaworld(task)
+        t0 = time.time()
+        yield task, pol, env, t0, cached_draws(env, pol, task, settings, prefix)
 
 
 def record_episodes(env, pol, arms, task, t0, out, **head):

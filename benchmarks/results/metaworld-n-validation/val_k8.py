@@ -18,8 +18,7 @@ from dataclasses import replace
 
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
-from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import cached_draws, record_episodes, suite_policy  # noqa: E402
+from val_ensemble_lib import record_episodes, searched_tasks  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
 from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
@@ -29,11 +28,7 @@ from sva_gym.qmodel import QModel  # noqa: E402
 S = replace(PROFILES["quick-v7"], num_candidates=8, num_simulations=32)
 NS = (8, 16, 32)
 
-for task in sys.argv[1].split(","):
-    pol = suite_policy(task)
-    env = make_metaworld(task)
-    t0 = time.time()
-    draws = cached_draws(env, pol, task, S, prefix="/tmp/ds12k8s32")
+for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S, prefix="/tmp/ds12k8s32"):
     t_search = time.time() - t0
     arms, sizes = [], {}
     for name, (ds, steps) in draws.items():

@@ -15,38 +15,25 @@ import sys
 import time
 import warnings
 
-import numpy as np
-
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
-from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import Pooled, cached_draws, record_episodes, suite_policy  # noqa: E402
+from val_ensemble_lib import Pooled, record_episodes, searched_tasks  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
-from sva_gym.dataset import ValueDataset  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets, state_groups  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
 from sva_gym.qmodel import QModel  # noqa: E402
 
 S = PROFILES["quick-v7"]
 NS = (8, 32)
 LAMBDA_U = (0.0, 1.0, 3.0)
 
-
-def state_bootstrap(ds, seed):
-    groups = state_groups(ds)
-    pick = np.random.default_rng(seed).integers(0, len(groups), len(groups))
-    return ValueDataset([ds[i] for g in pick for i in groups[g]], info=ds.info)
-
-
-for task in sys.argv[1].split(","):
-    pol = suite_policy(task)
-    env = make_metaworld(task)
-    t0 = time.time()
+for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S):
     arms = []
-    for name, (ds, _) in cached_draws(env, pol, task, S).items():
+    for name, (ds, _) in draws.items():
         centred = advantage_targets(ds)
         hp = {**S.qmodel, "progress": False, "members": 1}
-        q = Pooled([QModel(**hp, seed=m).fit(state_bootstrap(centred, m)) for m in range(5)])
+        q = Pooled([QModel(**hp, seed=m).fit(centred[QModel.state_resample(centred, m)])
+                    for m in range(5)])
         arms += [BestOfNArm(pol, q, n=n, lambda_u=lu, lambda_p=0.0,
                             name=f"sva-stateboot_lu{lu:g}_N{n}_{name}")
                  for n in NS for lu in LAMBDA_U]

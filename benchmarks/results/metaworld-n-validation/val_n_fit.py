@@ -15,8 +15,7 @@ import warnings
 
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
-from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import cached_draws, record_episodes, suite_policy  # noqa: E402
+from val_ensemble_lib import record_episodes, searched_tasks  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
 from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
@@ -27,12 +26,9 @@ NS = (8, 16, 32)
 VARIANTS = {"regression": {"rank_loss_weight": 0.0},
             "value0.1": {"value_loss_weight": 0.1}}
 
-for task in sys.argv[1].split(","):
-    pol = suite_policy(task)
-    env = make_metaworld(task)
-    t0 = time.time()
+for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S):
     arms = []
-    for name, (ds, _) in cached_draws(env, pol, task, S).items():
+    for name, (ds, _) in draws.items():
         centred = advantage_targets(ds)
         for variant, change in VARIANTS.items():
             q = QModel(**{"progress": False, **S.qmodel, **change}).fit(centred)

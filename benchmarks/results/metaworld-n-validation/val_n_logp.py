@@ -23,8 +23,7 @@ import numpy as np
 
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
-from sva_gym.adapters.metaworld import make_metaworld  # noqa: E402
-from val_ensemble_lib import cached_draws, record_episodes, suite_policy  # noqa: E402
+from val_ensemble_lib import record_episodes, searched_tasks  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
 from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
@@ -53,12 +52,9 @@ class LogpArm(BestOfNArm):
         return cands[int(np.argmax(total))]
 
 
-for task in sys.argv[1].split(","):
-    pol = suite_policy(task)
-    env = make_metaworld(task)
-    t0 = time.time()
+for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S):
     arms = []
-    for name, (ds, _) in cached_draws(env, pol, task, S).items():
+    for name, (ds, _) in draws.items():
         q = QModel(**{"progress": False, **S.qmodel}).fit(advantage_targets(ds))
         pref = PreferenceScorer(seed=q.config.seed).fit(ds)
         for n in NS:
