@@ -437,13 +437,20 @@ _QUICK_V5 = replace(_QUICK_V4, qmodel=_DEEP_Q)
 
 _QUICK_V7 = replace(_QUICK_V5, search_prior="uniform", num_simulations=24)
 
+# quick-v7 with the "paired" lambda choice (its per-task sweep of 24 validation episodes per
+# setting picked lambda_p = 3, which costs 10-12 points on validation seeds, on noise;
+# BENCHMARKS.md); its scaling sweep also runs the preference scorer (SVA's scale rows are
+# unchanged; on validation seeds SVA fell at N = 32 where the preference scorer held)
+_QUICK_V8 = replace(_QUICK_V7, lambda_select="paired", scale_scorers=SCALE_SCORERS)
+
 PROFILES: dict[str, Settings] = {
-    # 6 search / 4 held-out seeds per task: quick-v7 with the "paired" lambda choice (its
-    # per-task sweep of 24 validation episodes per setting picked lambda_p = 3, which costs
-    # 10-12 points on validation seeds, on noise; BENCHMARKS.md)
-    # (its scaling sweep also runs the preference scorer: SVA's scale rows are unchanged; on
-    # validation seeds SVA fell at N = 32 where the preference scorer held, BENCHMARKS.md)
-    "quick": replace(_QUICK_V7, lambda_select="paired", scale_scorers=SCALE_SCORERS),
+    # 6 search / 4 held-out seeds per task: quick-v8 with the five networks fitted on bootstrap
+    # resamples of the searched states, and lambda_u 3 in the sweep in place of 0.5 (on two
+    # validation rounds: +0.09 [+0.04, +0.13] over quick-v8's Q at N = 32, +0.00 at N = 8;
+    # the members' spread catches push's and pick-place's tails at lambda_u 3; BENCHMARKS.md)
+    "quick": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
+                     lambda_u_grid=(0.0, 3.0)),
+    "quick-v8": _QUICK_V8,
     # quick-v6 with 24 simulations per decision (about 3x its search; on held-back validation
     # states its Q picked the best candidate more often than the preference scorer did; first
     # run as "quick-24")

@@ -447,8 +447,11 @@ def test_bench_profiles_and_q_inputs():
     assert replace(PROFILES["quick-v5"], qmodel={}) == replace(PROFILES["quick-v4"], qmodel={})
     assert PROFILES["quick-v6"] == replace(PROFILES["quick-v5"], search_prior="uniform")
     assert PROFILES["quick-v7"] == replace(PROFILES["quick-v6"], num_simulations=24)
-    assert PROFILES["quick"] == replace(PROFILES["quick-v7"], lambda_select="paired",
-                                        scale_scorers=("sva", "preference"))
+    assert PROFILES["quick-v8"] == replace(PROFILES["quick-v7"], lambda_select="paired",
+                                           scale_scorers=("sva", "preference"))
+    assert PROFILES["quick"] == replace(PROFILES["quick-v8"], lambda_u_grid=(0.0, 3.0), qmodel={
+        **PROFILES["quick-v8"].qmodel, "bootstrap_states": True})
+    assert "bootstrap_states" not in PROFILES["quick-v8"].qmodel
     assert PROFILES["quick-v7"].scale_scorers == ("sva",)
     assert PROFILES["full"].scale_scorers == ("sva", "preference")
     assert PROFILES["quick-v7"].lambda_select == "best" and PROFILES["full"].lambda_select == "paired"

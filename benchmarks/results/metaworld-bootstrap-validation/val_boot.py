@@ -1,0 +1,45 @@
+"""Round 6: the state-bootstrap ensemble against quick's Q and the preference scorer, on
+validation seeds no earlier round has played (560-575 x 2 policy streams). Validation only.
+
+    python val_boot.py task[,task] OUT.jsonl
+
+Round 5 (`../metaworld-n-validation/`) found ``QModel(members=5, bootstrap_states=True)`` the
+best SVA at N = 8 (0.71, +0.07 [-0.00, +0.14] over the preference scorer) and, with
+lambda_u 3, the first fix for the fall at N = 32 on push and pick-place. This round asks
+whether that holds on fresh validation seeds before any profile uses it. The same two
+searched draws per task (round 4's caches /tmp/ds12s24uniform_TASK and
+/tmp/ds12s24uniformB_TASK, quick-v7's search settings); per draw: quick's Q (lambda_u 0), the
+state-bootstrap Q (lambda_u 0 and 3) and the all-node preference scorer, at N = 8 and 32,
+lambda_p 0. Summarise with ``python ../metaworld-n-validation/summarize.py OUT.jsonl pref``.
+"""
+import sys
+import time
+import warnings
+
+warnings.filterwarnings("ignore")
+sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
+from val_ensemble_lib import VAL3, record_episodes, searched_tasks  # noqa: E402
+
+from sva_gym.bench import PROFILES  # noqa: E402
+from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
+from sva_gym.preference import PreferenceScorer  # noqa: E402
+from sva_gym.qmodel import QModel  # noqa: E402
+
+S = PROFILES["quick-v7"]
+NS = (8, 32)
+
+for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S):
+    arms = []
+    for name, (ds, _) in draws.items():
+        data = advantage_targets(ds)
+        q = QModel(**{"progress": False, **S.qmodel}).fit(data)
+        boot = QModel(**{**S.qmodel, "progress": False, "bootstrap_states": True}).fit(data)
+        pref = PreferenceScorer(seed=q.config.seed).fit(ds)
+        for n in NS:
+            arms += [BestOfNArm(pol, q, n=n, lambda_u=0.0, lambda_p=0.0, name=f"sva_N{n}_{name}"),
+                     BestOfNArm(pol, pref, n=n, lambda_u=0.0, lambda_p=0.0,
+                                name=f"pref_N{n}_{name}")]
+            arms += [BestOfNArm(pol, boot, n=n, lambda_u=lu, lambda_p=0.0,
+                                name=f"boot_lu{lu:g}_N{n}_{name}") for lu in (0.0, 3.0)]
+    record_episodes(env, pol, arms, task, t0, sys.argv[2], seeds=VAL3,
+                    fit_seconds=round(time.time() - t0))
