@@ -4,9 +4,11 @@
 
 Each RUN_DIR is an output folder of ``sva bench`` (its ``arms.json``). Episodes are paired
 by (run, task, seed, policy stream): two runs on the same seeds stay apart. Prints the
-success of every arm over all runs and SVA minus each arm with its 95% paired-bootstrap
-interval (``EvalResults.paired``); an arm missing from some runs is compared on the
-episodes it has (the ``pairs`` column).
+success of every arm over all runs and SVA minus each arm with two 95% paired-bootstrap
+intervals (``EvalResults.paired``): one resamples episodes, the other whole (run, task)
+cells. Each cell has its own search and fitted models, so the second interval also counts
+how much a new search and fit move the difference; the first holds them fixed. An arm
+missing from some runs is compared on the episodes it has (the ``pairs`` column).
 """
 import sys
 from dataclasses import replace
@@ -31,16 +33,18 @@ def main(dirs: list[str]) -> None:
             sys.exit(f"{path} has no 'sva' arm (arms: {run.arms}): nothing to compare against")
         pooled = pooled + EvalResults(replace(r, task=f"{d}/{r.task}") for r in run.records)
     print(f"{len(dirs)} runs, {len(pooled.select('sva'))} SVA episodes\n")
-    print("| arm | success | episodes | sva minus it | 95% paired CI | pairs | only sva | only it |")
-    print("|---|---:|---:|---:|---|---:|---:|---:|")
+    print("| arm | success | episodes | sva minus it | 95% paired CI | 95% CI, (run, task) "
+          "resampled | pairs | only sva | only it |")
+    print("|---|---:|---:|---:|---|---|---:|---:|---:|")
     for arm in pooled.arms:
         rate, n = pooled.success_rate(arm), len(pooled.select(arm))
         if arm == "sva":
-            print(f"| sva | {rate:.3f} | {n} | | | | | |")
+            print(f"| sva | {rate:.3f} | {n} | | | | | | |")
             continue
         d = pooled.paired("sva", arm)
+        c = pooled.paired("sva", arm, resample="task")
         print(f"| {arm} | {rate:.3f} | {n} | {d['diff']:+.3f} | [{d['low']:+.3f}, {d['high']:+.3f}] "
-              f"| {d['pairs']} | {d['wins']} | {d['losses']} |")
+              f"| [{c['low']:+.3f}, {c['high']:+.3f}] | {d['pairs']} | {d['wins']} | {d['losses']} |")
 
 
 if __name__ == "__main__":

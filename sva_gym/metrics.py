@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Hashable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +62,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 
 
 def paired_difference(a: Sequence[float], b: Sequence[float], *, reps: int = 10_000,
-                      seed: int = 0) -> tuple[float, float, float]:
+                      seed: int = 0, groups: Sequence[Hashable] | None = None,
+                      ) -> tuple[float, float, float]:
     """Mean of ``a - b`` over paired outcomes and its 95% paired-bootstrap interval.
 
     ``a[i]`` and ``b[i]`` are two arms' outcomes (e.g. success 0/1) on the same
@@ -69,10 +71,18 @@ def paired_difference(a: Sequence[float], b: Sequence[float], *, reps: int = 10_
     the arms share, so the interval is much tighter than two independent ones
     when the arms agree on most episodes.
 
+    ``groups`` (one label per pair) resamples whole groups instead of single pairs: a
+    cluster bootstrap. Give it when pairs within a group share a source of variation the
+    interval should count, such as one fitted Q-model per (run, task): episode resampling
+    treats the fit as fixed, so it leaves out how much a new search and fit would move the
+    difference. The mean is over all pairs either way.
+
     >>> paired_difference([1, 1, 1, 0], [0, 1, 1, 0])[0]
     0.25
     >>> paired_difference([1, 0], [1, 0])
     (0.0, 0.0, 0.0)
+    >>> paired_difference([1, 1, 0, 0], [0, 0, 0, 0], groups=["x", "x", "y", "y"])
+    (0.5, 0.0, 1.0)
     """
     xa, xb = np.asarray(a, np.float64), np.asarray(b, np.float64)
     if xa.ndim != 1 or xa.shape != xb.shape:
@@ -83,6 +93,17 @@ def paired_difference(a: Sequence[float], b: Sequence[float], *, reps: int = 10_
     if reps < 1:
         raise ValueError(f"reps must be >= 1, got {reps}")
     rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, len(x), size=(reps, len(x)))].mean(axis=1)
+    if groups is None:
+        means = x[rng.integers(0, len(x), size=(reps, len(x)))].mean(axis=1)
+    else:
+        if len(groups) != len(x):
+            raise ValueError(f"groups needs one label per pair: got {len(groups)} labels for "
+                             f"{len(x)} pairs")
+        ids: dict[Any, int] = {}
+        label = np.array([ids.setdefault(g, len(ids)) for g in groups])
+        sums = np.bincount(label, weights=x)
+        counts = np.bincount(label).astype(np.float64)
+        draw = rng.integers(0, len(sums), size=(reps, len(sums)))
+        means = sums[draw].sum(axis=1) / counts[draw].sum(axis=1)
     low, high = np.quantile(means, [0.025, 0.975])
     return float(x.mean()), float(low), float(high)

@@ -16,7 +16,7 @@ import os
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -122,13 +122,20 @@ class EvalResults:
             ))
         return out
 
-    def paired(self, arm: str, other: str, task: str | None = None) -> dict[str, float]:
+    def paired(self, arm: str, other: str, task: str | None = None, *,
+               resample: Literal["episode", "task"] = "episode") -> dict[str, float]:
         """``arm`` minus ``other`` on the episodes both played (same task, seed and stream).
 
         Returns the success difference with its 95% paired-bootstrap interval
         (:func:`~sva_gym.metrics.paired_difference`), the pairs, and the discordant
         counts: episodes only ``arm`` solved (``wins``) and only ``other`` solved (``losses``).
+        ``resample="task"`` draws whole tasks instead of single episodes. Where each task
+        has its own search and fit (as in a benchmark run, or runs pooled with their task
+        names kept apart), that interval also counts how much a new search and fit would
+        move the difference; episode resampling holds the fitted models fixed.
         """
+        if resample not in ("episode", "task"):
+            raise ValueError(f"unknown resample {resample!r}; expected 'episode' or 'task'")
         mine = {(r.task, r.seed, r.repeat): r.success for r in self.select(arm, task)}
         theirs = {(r.task, r.seed, r.repeat): r.success for r in self.select(other, task)}
         keys = [k for k in mine if k in theirs]
@@ -136,7 +143,8 @@ class EvalResults:
             raise KeyError(f"arms {arm!r} and {other!r} share no episode (task, seed, stream)")
         a = [float(mine[k]) for k in keys]
         b = [float(theirs[k]) for k in keys]
-        diff, low, high = paired_difference(a, b)
+        diff, low, high = paired_difference(
+            a, b, groups=[k[0] for k in keys] if resample == "task" else None)
         return {"diff": diff, "low": low, "high": high, "pairs": len(keys),
                 "wins": int(sum(x > y for x, y in zip(a, b, strict=True))),
                 "losses": int(sum(x < y for x, y in zip(a, b, strict=True)))}

@@ -481,6 +481,19 @@ def test_paired_comparison_matches_episodes_by_task_seed_and_stream():
         EvalResults(recs + [_episode("x", 50, True)]).paired("sva", "x")
 
 
+def test_paired_comparison_can_resample_whole_tasks():
+    # task t1: sva wins both episodes; task t2: they tie on both
+    recs = [_episode("sva", s, True, task=t) for t in ("t1", "t2") for s in range(2)]
+    recs += [_episode("base", s, t == "t2", task=t) for t in ("t1", "t2") for s in range(2)]
+    res = EvalResults(recs)
+    d = res.paired("sva", "base", resample="task")
+    # two tasks with mean differences 1 and 0: resampled means 0, 0.5, 1
+    assert (d["diff"], d["low"], d["high"], d["pairs"]) == (0.5, 0.0, 1.0, 4)
+    assert res.paired("sva", "base")["diff"] == 0.5  # the point estimate is the same
+    with pytest.raises(ValueError, match="unknown resample 'seed'; expected 'episode' or 'task'"):
+        res.paired("sva", "base", resample="seed")
+
+
 def test_run_task_preference_root_learns_from_the_search_roots_only():
     from sva_gym.bench import search_dataset
 

@@ -63,3 +63,28 @@ def test_paired_difference_errors():
         paired_difference([1, 0], [1, 0, 1])
     with pytest.raises(ValueError, match="at least one pair"):
         paired_difference([], [])
+
+
+def test_paired_difference_groups_resample_whole_groups():
+    from sva_gym.metrics import paired_difference
+
+    # two groups of ten pairs: group means 1 and 0, so every resample's mean is 0, 0.5 or 1
+    # (probabilities 1/4, 1/2, 1/4): the 2.5% and 97.5% quantiles are exactly 0 and 1
+    a, b = [1] * 10 + [0] * 10, [0] * 20
+    groups = [("run", "t1")] * 10 + [("run", "t2")] * 10
+    assert paired_difference(a, b, groups=groups) == (0.5, 0.0, 1.0)
+    # the same pairs resampled one by one hold the groups fixed: a much narrower interval
+    diff, low, high = paired_difference(a, b)
+    assert diff == 0.5 and 0.2 < low < 0.5 < high < 0.8
+    # unequal group sizes: the resampled mean weights each pair once (the point estimate is over pairs)
+    diff, low, high = paired_difference([1, 1, 1, 0], [0, 0, 0, 0], groups=["a", "a", "a", "b"])
+    assert diff == 0.75 and low == 0.0 and high == 1.0
+    # one group: every resample is the whole sample
+    assert paired_difference([1, 0, 1], [0, 0, 0], groups=[7, 7, 7]) == (2 / 3, 2 / 3, 2 / 3)
+
+
+def test_paired_difference_groups_must_match_the_pairs():
+    from sva_gym.metrics import paired_difference
+
+    with pytest.raises(ValueError, match="one label per pair: got 2 labels for 3 pairs"):
+        paired_difference([1, 0, 1], [0, 0, 0], groups=["a", "b"])

@@ -1,7 +1,7 @@
 """Round 6: the state-bootstrap ensemble against quick's Q and the preference scorer, on
 validation seeds no earlier round has played (560-575 x 2 policy streams). Validation only.
 
-    python val_boot.py task[,task] OUT.jsonl
+    python val_boot.py task[,task] OUT.jsonl [DRAWS]
 
 Round 5 (`../metaworld-n-validation/`) found ``QModel(members=5, bootstrap_states=True)`` the
 best SVA at N = 8 (0.71, +0.07 [-0.00, +0.14] over the preference scorer) and, with
@@ -10,7 +10,9 @@ whether that holds on fresh validation seeds before any profile uses it. The sam
 searched draws per task (round 4's caches /tmp/ds12s24uniform_TASK and
 /tmp/ds12s24uniformB_TASK, quick-v7's search settings); per draw: quick's Q (lambda_u 0), the
 state-bootstrap Q (lambda_u 0 and 3) and the all-node preference scorer, at N = 8 and 32,
-lambda_p 0. Summarise with ``python ../metaworld-n-validation/summarize.py OUT.jsonl pref``.
+lambda_p 0. ``DRAWS`` (default ``AB``) names other searched draws of 12 seeds: ``CD`` searches
+seeds 24-35 and 36-47 with the same settings (caches /tmp/ds12s24uniformC_TASK, ...D_TASK).
+Summarise with ``python ../metaworld-n-validation/summarize.py OUT.jsonl pref``.
 """
 import sys
 import time
@@ -27,8 +29,9 @@ from sva_gym.qmodel import QModel  # noqa: E402
 
 S = PROFILES["quick-v7"]
 NS = (8, 32)
+DRAWS = sys.argv[3] if len(sys.argv) > 3 else "AB"
 
-for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S):
+for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S, draws=DRAWS):
     arms = []
     for name, (ds, _) in draws.items():
         data = advantage_targets(ds)

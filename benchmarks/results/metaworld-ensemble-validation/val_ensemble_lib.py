@@ -69,24 +69,26 @@ def evaluate_and_record(env, pol, arms, head, t0, out):
 VAL2 = list(range(540, 556))  # the validation seeds of rounds 4 and 5, each played with 2 streams
 
 
-def cached_draws(env, pol, task, settings, prefix="/tmp/ds12s24uniform"):
-    """Two searched draws of ``task``: A = seeds 0-11 (``{prefix}_TASK``), B = seeds 12-23
-    (``{prefix}B_TASK``) -> ``{"A": (dataset, env steps), "B": ...}``; round 4's by default."""
-    return {"A": cached_search(env, pol, task, settings, f"{prefix}_{task}"),
-            "B": cached_search(env, pol, task, settings, f"{prefix}B_{task}", seeds=range(12, 24))}
+def cached_draws(env, pol, task, settings, prefix="/tmp/ds12s24uniform", draws="AB"):
+    """Searched draws of ``task``, 12 seeds each: A = seeds 0-11 (``{prefix}_TASK``), B = seeds
+    12-23 (``{prefix}B_TASK``), C = 24-35 (``{prefix}C_TASK``) and so on ->
+    ``{"A": (dataset, env steps), ...}`` for the letters in ``draws``; round 4's by default."""
+    out = {}
+    for d in draws:
+        i = ord(d) - ord("A")
+        cache = f"{prefix}{'' if d == 'A' else d}_{task}"
+        out[d] = cached_search(env, pol, task, settings, cache, seeds=range(12 * i, 12 * i + 12))
+    return out
 
 
-def searched_tasks(names, settings, prefix="/tmp/ds12s24uniform"):
+def searched_tasks(names, settings, prefix="/tmp/ds12s24uniform", draws="AB"):
     """Per task of the comma-separated ``names``: ``(task, policy, env, t0, draws)`` with the
     suite's policy, a fresh env, the start time and the task's :func:`cached_draws`."""
     for task in names.split(","):
         pol = suite_policy(task)
         env = make_metaworld(task)
         t0 = time.time()
-        yield task, pol, env, t0, cached_draws(env, pol, task, settings, prefix)
-
-
-VAL3 = list(range(560, 576))  # the validation seeds of round 6, each played with 2 streams
+        yield task, pol, env, t0, cached_draws(env, pol, task, settings, prefix, draws)
 
 
 def record_episodes(env, pol, arms, task, t0, out, seeds=VAL2, **head):

@@ -1,0 +1,58 @@
+"""Paired differences of round 6 (`boot.jsonl`), of round 5 (the same arms on seeds 540-555:
+`../metaworld-n-validation/n.jsonl` and `n_boot.jsonl`) and of both pooled.
+
+    python compare.py
+
+Round 5's state-bootstrap members are `val_n_boot.py`'s (five separately normalised
+networks), round 6's the library's ``QModel(members=5, bootstrap_states=True)``. Episodes are
+paired by position within a task, draw and N (same validation seed and policy stream).
+"""
+import json
+import os
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+R5 = os.path.join(HERE, "..", "metaworld-n-validation")
+TASKS = ("push-v3", "pick-place-v3", "peg-insert-side-v3", "assembly-v3")
+# round 6's arm name -> round 5's
+R5_NAMES = {"boot_lu0": "sva-stateboot_lu0", "boot_lu3": "sva-stateboot_lu3", "sva": "sva_lu0",
+            "pref": "pref"}
+PAIRS = (("boot_lu0", "sva"), ("boot_lu3", "sva"), ("boot_lu3", "boot_lu0"),
+         ("boot_lu0", "pref"), ("boot_lu3", "pref"), ("sva", "pref"))
+
+
+def load(*paths):
+    out = {}
+    for path in paths:
+        for line in open(path):
+            row = json.loads(line)
+            out.update({(row["task"], k): np.asarray(v) for k, v in row["episodes"].items()})
+    return out
+
+
+def diff(eps, a, b, n):
+    return np.concatenate([eps[(t, f"{a}_N{n}_{d}")] - eps[(t, f"{b}_N{n}_{d}")]
+                           for t in TASKS for d in "AB"])
+
+
+def cell(d, reps=10000, seed=0):
+    boot = d[np.random.default_rng(seed).integers(0, len(d), (reps, len(d)))].mean(1)
+    return f"{d.mean():+.2f} [{np.quantile(boot, 0.025):+.2f}, {np.quantile(boot, 0.975):+.2f}]"
+
+
+def main():
+    r6 = load(os.path.join(HERE, "boot.jsonl"))
+    r5 = load(os.path.join(R5, "n.jsonl"), os.path.join(R5, "n_boot.jsonl"))
+    print("| difference | N | round 6 (256) | round 5 (256) | pooled (512) |")
+    print("|---|---:|---|---|---|")
+    for n in (8, 32):
+        for a, b in PAIRS:
+            d6 = diff(r6, a, b, n)
+            d5 = diff(r5, R5_NAMES[a], R5_NAMES[b], n)
+            print(f"| {a} - {b} | {n} | {cell(d6)} | {cell(d5)} | "
+                  f"{cell(np.concatenate([d5, d6]))} |")
+
+
+if __name__ == "__main__":
+    main()
