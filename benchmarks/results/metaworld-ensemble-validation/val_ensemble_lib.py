@@ -91,6 +91,9 @@ def searched_tasks(names, settings, prefix="/tmp/ds12s24uniform", draws="AB"):
         yield task, pol, env, t0, cached_draws(env, pol, task, settings, prefix, draws)
 
 
+VAL3 = list(range(560, 576))  # the validation seeds of round 6, each played with 2 streams
+
+
 def record_episodes(env, pol, arms, task, t0, out, seeds=VAL2, **head):
     """Every arm on ``seeds`` (VAL2 by default) x 2 streams; record task, ``head``, total seconds
     (from ``t0``), the success per arm and every episode's outcome."""
