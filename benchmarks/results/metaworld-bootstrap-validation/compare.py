@@ -1,5 +1,7 @@
 """Paired differences of round 6 (`boot.jsonl`), of round 5 (the same arms on seeds 540-555:
-`../metaworld-n-validation/n.jsonl` and `n_boot.jsonl`) and of both pooled.
+`../metaworld-n-validation/n.jsonl` and `n_boot.jsonl`) and of both pooled; then round 6's
+four searched draws (`boot.jsonl`: A, B; `boot_cd.jsonl`: C, D), pooled with two intervals:
+episodes resampled, and whole (task, draw) cells resampled (each cell is one search and fit).
 
     python compare.py
 
@@ -11,6 +13,8 @@ import json
 import os
 
 import numpy as np
+
+from sva_gym.metrics import paired_difference
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 R5 = os.path.join(HERE, "..", "metaworld-n-validation")
@@ -31,9 +35,9 @@ def load(*paths):
     return out
 
 
-def diff(eps, a, b, n):
+def diff(eps, a, b, n, draws="AB"):
     return np.concatenate([eps[(t, f"{a}_N{n}_{d}")] - eps[(t, f"{b}_N{n}_{d}")]
-                           for t in TASKS for d in "AB"])
+                           for t in TASKS for d in draws])
 
 
 def cell(d, reps=10000, seed=0):
@@ -52,6 +56,16 @@ def main():
             d5 = diff(r5, R5_NAMES[a], R5_NAMES[b], n)
             print(f"| {a} - {b} | {n} | {cell(d6)} | {cell(d5)} | "
                   f"{cell(np.concatenate([d5, d6]))} |")
+    r6 = load(os.path.join(HERE, "boot.jsonl"), os.path.join(HERE, "boot_cd.jsonl"))
+    print("\n| difference | N | draws A, B (256) | draws C, D (256) | A-D (512) | A-D, cells "
+          "resampled |")
+    print("|---|---:|---|---|---|---|")
+    for n in (8, 32):
+        for a, b in PAIRS:
+            d = diff(r6, a, b, n, "ABCD")
+            m, lo, hi = paired_difference(d, np.zeros_like(d), groups=np.repeat(np.arange(16), 32))
+            print(f"| {a} - {b} | {n} | {cell(diff(r6, a, b, n))} | {cell(diff(r6, a, b, n, 'CD'))} "
+                  f"| {cell(d)} | {m:+.2f} [{lo:+.2f}, {hi:+.2f}] |")
 
 
 if __name__ == "__main__":
