@@ -94,10 +94,11 @@ def searched_tasks(names, settings, prefix="/tmp/ds12s24uniform", draws="AB"):
 VAL3 = list(range(560, 576))  # the validation seeds of round 6, each played with 2 streams
 
 
-def record_episodes(env, pol, arms, task, t0, out, seeds=VAL2, **head):
-    """Every arm on ``seeds`` (VAL2 by default) x 2 streams; record task, ``head``, total seconds
-    (from ``t0``), the success per arm and every episode's outcome."""
-    res = evaluate_arms(env, pol, arms, list(seeds), task=task, stop_on_success=True, policy_seed=1, repeats=2)
+def record_episodes(env, pol, arms, task, t0, out, seeds=VAL2, repeats=2, **head):
+    """Every arm on ``seeds`` (VAL2 by default) x ``repeats`` streams; record task, ``head``,
+    total seconds (from ``t0``), the success per arm and every episode's outcome."""
+    res = evaluate_arms(env, pol, arms, list(seeds), task=task, stop_on_success=True, policy_seed=1,
+                        repeats=repeats)
     record({"task": task, **head, "seconds": round(time.time() - t0),
             **{a: res.success_rate(a) for a in res.arms},
             "episodes": {a: [int(e.success) for e in res.select(a)] for a in res.arms}}, out)
