@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Hashable, Sequence
-from typing import Any
 
 import numpy as np
 
@@ -99,7 +98,7 @@ def paired_difference(a: Sequence[float], b: Sequence[float], *, reps: int = 10_
         if len(groups) != len(x):
             raise ValueError(f"groups needs one label per pair: got {len(groups)} labels for "
                              f"{len(x)} pairs")
-        ids: dict[Any, int] = {}
+        ids: dict[Hashable, int] = {}
         label = np.array([ids.setdefault(g, len(ids)) for g in groups])
         sums = np.bincount(label, weights=x)
         counts = np.bincount(label).astype(np.float64)

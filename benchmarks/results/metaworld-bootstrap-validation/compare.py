@@ -1,7 +1,8 @@
 """Paired differences of round 6 (`boot.jsonl`), of round 5 (the same arms on seeds 540-555:
 `../metaworld-n-validation/n.jsonl` and `n_boot.jsonl`) and of both pooled; then round 6's
 four searched draws (`boot.jsonl`: A, B; `boot_cd.jsonl`: C, D), pooled with two intervals:
-episodes resampled, and whole (task, draw) cells resampled (each cell is one search and fit).
+episodes resampled, and whole (task, draw) cells resampled (each cell is one search and fit);
+then, at N = 8, draws A-H (`boot_eh.jsonl`: E-H, one stream), the decision rule's pool.
 
     python compare.py
 
@@ -66,6 +67,17 @@ def main():
             m, lo, hi = paired_difference(d, np.zeros_like(d), groups=np.repeat(np.arange(16), 32))
             print(f"| {a} - {b} | {n} | {cell(diff(r6, a, b, n))} | {cell(diff(r6, a, b, n, 'CD'))} "
                   f"| {cell(d)} | {m:+.2f} [{lo:+.2f}, {hi:+.2f}] |")
+
+    r6.update(load(os.path.join(HERE, "boot_eh.jsonl")))
+    print("\n| difference at N = 8 | draws E-H (256) | A-H (768) | A-H, cells resampled (32) |")
+    print("|---|---|---|---|")
+    for a, b in (("boot_lu0", "sva"), ("boot_lu0", "pref"), ("sva", "pref")):
+        cells = [r6[(t, f"{a}_N8_{d}")] - r6[(t, f"{b}_N8_{d}")] for t in TASKS for d in "ABCDEFGH"]
+        d = np.concatenate(cells)
+        groups = np.repeat(np.arange(len(cells)), [len(c) for c in cells])
+        m, lo, hi = paired_difference(d, np.zeros_like(d), groups=groups)
+        print(f"| {a} - {b} | {cell(diff(r6, a, b, 8, 'EFGH'))} | {cell(d)} | "
+              f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}] |")
 
 
 if __name__ == "__main__":
