@@ -16,22 +16,18 @@ import warnings
 
 warnings.filterwarnings("ignore")
 sys.path.insert(0, __file__.rsplit("/", 2)[0] + "/metaworld-ensemble-validation")
+from boot_lib import fit_scorers  # noqa: E402
 from val_ensemble_lib import VAL3, record_episodes, searched_tasks  # noqa: E402
 
 from sva_gym.bench import PROFILES  # noqa: E402
-from sva_gym.evaluate import BestOfNArm, advantage_targets  # noqa: E402
-from sva_gym.preference import PreferenceScorer  # noqa: E402
-from sva_gym.qmodel import QModel  # noqa: E402
+from sva_gym.evaluate import BestOfNArm  # noqa: E402
 
 S = PROFILES["quick-v7"]
 
 for task, pol, env, t0, draws in searched_tasks(sys.argv[1], S, draws="EFGH"):
     arms = []
     for name, (ds, _) in draws.items():
-        data = advantage_targets(ds)
-        q = QModel(**{"progress": False, **S.qmodel}).fit(data)
-        boot = QModel(**{**S.qmodel, "progress": False, "bootstrap_states": True}).fit(data)
-        pref = PreferenceScorer(seed=q.config.seed).fit(ds)
+        q, boot, pref = fit_scorers(ds, S)
         arms += [BestOfNArm(pol, m, n=8, lambda_u=0.0, lambda_p=0.0, name=f"{arm}_N8_{name}")
                  for arm, m in (("sva", q), ("boot_lu0", boot), ("pref", pref))]
     record_episodes(env, pol, arms, task, t0, sys.argv[2], seeds=VAL3, repeats=1,
