@@ -29,6 +29,9 @@ def test_pool_runs_keeps_runs_on_the_same_seeds_apart(tmp_path, capsys):
     # 4 pairs (run b alone would give +0.00): differences 1, 0, -1, 1 -> +0.25
     assert "| base | 0.500 | 4 | +0.250 |" in out and "| sva | 0.750 | 4 |" in out
     assert "| 4 | 2 | 1 |" in out  # pairs, only sva, only base
+    # whole (run, task) cells resampled: cell means 0.5 (run a) and 0.0 (run b), so the
+    # resampled means are 0.5, 0.25 and 0 (probabilities 1/4, 1/2, 1/4)
+    assert "| [+0.000, +0.500] | 4 |" in out
 
 
 def test_pool_runs_refuses_bad_folders(tmp_path):
