@@ -36,14 +36,24 @@ def load(*paths):
     return out
 
 
+def cells(eps, a, b, n, draws="AB"):
+    """``a`` minus ``b`` at N = ``n``, one array of paired differences per (task, draw)."""
+    return [eps[(t, f"{a}_N{n}_{d}")] - eps[(t, f"{b}_N{n}_{d}")] for t in TASKS for d in draws]
+
+
 def diff(eps, a, b, n, draws="AB"):
-    return np.concatenate([eps[(t, f"{a}_N{n}_{d}")] - eps[(t, f"{b}_N{n}_{d}")]
-                           for t in TASKS for d in draws])
+    return np.concatenate(cells(eps, a, b, n, draws))
 
 
-def cell(d, reps=10000, seed=0):
-    boot = d[np.random.default_rng(seed).integers(0, len(d), (reps, len(d)))].mean(1)
-    return f"{d.mean():+.2f} [{np.quantile(boot, 0.025):+.2f}, {np.quantile(boot, 0.975):+.2f}]"
+def cell(d, groups=None):
+    """Mean and 95% interval of the differences ``d``; ``groups`` resamples whole cells."""
+    m, lo, hi = paired_difference(d, np.zeros_like(d), groups=groups)
+    return f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+
+
+def by_cell(parts):
+    """Cell-resampled :func:`cell` of a list of per-cell differences."""
+    return cell(np.concatenate(parts), np.repeat(np.arange(len(parts)), [len(p) for p in parts]))
 
 
 def main():
@@ -63,22 +73,15 @@ def main():
     print("|---|---:|---|---|---|---|")
     for n in (8, 32):
         for a, b in PAIRS:
-            d = diff(r6, a, b, n, "ABCD")
-            m, lo, hi = paired_difference(d, np.zeros_like(d), groups=np.repeat(np.arange(16), 32))
             print(f"| {a} - {b} | {n} | {cell(diff(r6, a, b, n))} | {cell(diff(r6, a, b, n, 'CD'))} "
-                  f"| {cell(d)} | {m:+.2f} [{lo:+.2f}, {hi:+.2f}] |")
+                  f"| {cell(diff(r6, a, b, n, 'ABCD'))} | {by_cell(cells(r6, a, b, n, 'ABCD'))} |")
 
     r6.update(load(os.path.join(HERE, "boot_eh.jsonl")))
     print("\n| difference at N = 8 | draws E-H (256) | A-H (768) | A-H, cells resampled (32) |")
     print("|---|---|---|---|")
     for a, b in (("boot_lu0", "sva"), ("boot_lu0", "pref"), ("sva", "pref")):
-        cells = [r6[(t, f"{a}_N8_{d}")] - r6[(t, f"{b}_N8_{d}")] for t in TASKS for d in "ABCDEFGH"]
-        d = np.concatenate(cells)
-        groups = np.repeat(np.arange(len(cells)), [len(c) for c in cells])
-        m, lo, hi = paired_difference(d, np.zeros_like(d), groups=groups)
-        print(f"| {a} - {b} | {cell(diff(r6, a, b, 8, 'EFGH'))} | {cell(d)} | "
-              f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}] |")
-
+        print(f"| {a} - {b} | {cell(diff(r6, a, b, 8, 'EFGH'))} | "
+              f"{cell(diff(r6, a, b, 8, 'ABCDEFGH'))} | {by_cell(cells(r6, a, b, 8, 'ABCDEFGH'))} |")
 
 if __name__ == "__main__":
     main()
