@@ -93,6 +93,12 @@ class Settings:
     # scorers of the scaling sweep: "sva" (its arms are "N=8", ...) and "preference" (the
     # all-node preference scorer, lambdas 0; "preference N=8", ...)
     scale_scorers: tuple[str, ...] = ("sva",)
+    # head to head on the held-out seeds (sva_gym.duel): SVA with its chosen lambdas against
+    # the preference scorer, both among the same n candidates at every decision; where they
+    # differ, each pick is rolled out duel_rollouts times for duel_depth policy decisions
+    duel_repeats: int = 0  # episodes per held-out seed (0: skip)
+    duel_depth: int = 3
+    duel_rollouts: int = 4
     calib_seeds: int = 0  # held-out seeds searched for calibration (0: skip)
     calib_decisions: int = 10
     qmodel: dict[str, Any] = field(default_factory=dict)
@@ -294,7 +300,8 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
         models["no-mcts"] = new_q().fit(targets(ds_mc))
         stage("no_mcts_data_and_fit", t0)
-    scaled_preference = bool(s.scale_ns) and "preference" in s.scale_scorers
+    scaled_preference = (bool(s.scale_ns) and "preference" in s.scale_scorers) or \
+        s.duel_repeats > 0
     for arm, root_only in (("preference", False), ("preference-root", True)):
         if arm in s.arms or (arm == "preference" and scaled_preference):
             t0 = time.perf_counter()
@@ -351,6 +358,16 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
                             policy_seed=3)
         out["scale"] = json.loads(res.to_json())["episodes"]
         stage("scale", t0)
+    if s.duel_repeats:
+        from sva_gym.duel import duel
+
+        t0 = time.perf_counter()
+        res = duel(env, policy, builders["sva"](), builders["preference"](), held,
+                   depth=s.duel_depth, rollouts=s.duel_rollouts, gamma=s.gamma,
+                   success=s.success, task=task, max_decisions=s.max_decisions,
+                   stop_on_success=s.stop_on_success, policy_seed=4, repeats=s.duel_repeats)
+        out["duel"] = res.to_json()
+        stage("duel", t0)
     if s.calib_seeds:
         t0 = time.perf_counter()
         cal, cstats = search_dataset(env, policy, held[: s.calib_seeds], s,
@@ -622,6 +639,27 @@ def render_report(report: dict[str, Any], out: Path) -> str:
                title=f"latency vs N ({names[scorers[0]]})" if many else "latency vs N")
         a2.legend(fontsize=7)
         _save(fig, out / "scale.png")
+    if all("duel" in t for t in tasks):
+        from sva_gym.duel import DuelResult
+
+        duel = DuelResult.merge([DuelResult.from_json(t["duel"]) for t in tasks])
+        duel.save(out / "duel.json")
+        st = duel.settings
+        lines += ["### Head to head: SVA against the preference scorer, decision by decision "
+                  "(held-out seeds)", "",
+                  f"Both pick among the same N = {st['n']} candidates at every decision. Where "
+                  f"they differ, each pick is rolled out {st['rollouts']} times for "
+                  f"{st['depth']} policy decisions from a snapshot, with the same policy noise "
+                  "for both; the differences are SVA's pick minus the preference scorer's "
+                  "(discounted return, and the share of rollouts that reached success), with "
+                  "95% intervals that resample whole episodes. The episodes alternate "
+                  "between the two as drivers.", "", duel.to_markdown()]
+        if len(duel.tasks()) > 1 and duel.disagreements():
+            d, lo, hi = duel.difference("value", resample="task")
+            lines += [f"Return difference with whole tasks resampled (each task is one search "
+                      f"and fit): {d:+.3f} [{lo:+.3f}, {hi:+.3f}]", ""]
+        else:
+            lines.append("")
     if all("lambda_sweep" in t for t in tasks):
         paired = any("vs_reference" in r for t in tasks for r in t["lambda_sweep"])
         lines += ["### lambda sweep (validation seeds, not held-out)", "",

@@ -149,16 +149,20 @@ class BestOfNArm(_Timed):
         self.best = BestOfNPolicy(policy, scorer, n=n, lambda_u=lambda_u, lambda_p=lambda_p)
         self.frequency, self.name = frequency, name
 
+    def pick(self, obs: Any, candidates: np.ndarray) -> int:
+        """Index of the candidate this arm selects among ``candidates`` (no proposing)."""
+        sc = self.best.score(obs, candidates)  # n = 1 scores too: same code path
+        total = sc.total
+        if self.frequency == "kde":
+            b = self.best
+            total = sc.mean - b.lambda_u * sc.std + b.lambda_p * kde_log_frequency(candidates)
+        return int(np.argmax(total))
+
     def choose(self, obs: Any) -> np.ndarray:
         t0 = time.perf_counter()
         cands = self.best.propose(obs)
         t1 = time.perf_counter()
-        sc = self.best.score(obs, cands)  # n = 1 scores too: same code path
-        total = sc.total
-        if self.frequency == "kde":
-            b = self.best
-            total = sc.mean - b.lambda_u * sc.std + b.lambda_p * kde_log_frequency(cands)
-        pick = cands[int(np.argmax(total))]
+        pick = cands[self.pick(obs, cands)]
         self.propose_seconds += t1 - t0
         self.score_seconds += time.perf_counter() - t1
         return pick

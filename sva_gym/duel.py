@@ -1,0 +1,382 @@
+"""Head to head: which of two scorers picks the better candidate, decision by decision.
+
+Episode success is a coarse way to compare two verifiers. When they pick the same
+candidate at most decisions, the episodes they play are nearly the same, and a few
+hundred episodes leave an interval of 10 points or more. :func:`duel` asks the
+question where the two differ. At every decision both scorers see the *same* N
+candidates. Where they pick different ones, each pick is executed from a snapshot
+and followed by ``depth`` policy decisions, ``rollouts`` times. The policy is
+reseeded identically for the two picks' rollouts (common random numbers), so the
+comparison is paired twice: same state, same continuation noise. Then the env is
+restored, and the episode goes on with the driver's pick.
+
+The result counts how often the scorers agree. Where they disagree, it reports the
+look-ahead return and success of each pick and the mean difference, with a
+bootstrap interval that resamples whole episodes (decisions of one episode share
+its state and are not independent).
+
+The look-ahead measures ``Q^pi`` (the pick followed by the frozen policy) over
+``depth`` decisions. That is what MCTS targets estimate, so it measures whether a
+scorer ranks by it. It is not episode success: a verifier that wins its
+disagreements by this measure still has to turn that into episodes. Report both.
+
+>>> from sva_gym.envs import BanditEnv
+>>> class Uniform:
+...     rng = np.random.default_rng(0)
+...     def sample(self, obs, n):
+...         return self.rng.integers(0, 3, size=n)
+...     def seed(self, s):
+...         self.rng = np.random.default_rng(s)
+>>> class Table:  # a scorer that scores action a by values[a]
+...     def __init__(self, values):
+...         self.values = np.asarray(values, float)
+...     def predict(self, obs, cands):
+...         v = self.values[np.asarray(cands)]
+...         return v, np.zeros_like(v)
+>>> from sva_gym.evaluate import BestOfNArm
+>>> pi = Uniform()
+>>> good = BestOfNArm(pi, Table([0, 1, 2]), n=3, lambda_u=0, lambda_p=0, name="good")
+>>> bad = BestOfNArm(pi, Table([2, 1, 0]), n=3, lambda_u=0, lambda_p=0, name="bad")
+>>> res = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), pi, good, bad, seeds=range(6), depth=0)
+>>> res.difference("value")[0] > 0
+True
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sva_gym.metrics import paired_difference
+from sva_gym.rollout import Episode, candidate_layout, execute, success_fn
+from sva_gym.rollout_returns import _rollout_return
+from sva_gym.snapshot import restore, snapshot
+
+__all__ = ["DuelDecision", "DuelEpisode", "DuelResult", "duel"]
+
+_FORMAT = "sva-gym/duel"
+_METRICS = ("value", "success")
+
+
+@dataclass(frozen=True)
+class DuelDecision:
+    """One decision: both scorers' picks among the same candidates and, where they differ,
+    each pick's look-ahead (mean discounted return and success fraction over the rollouts)."""
+
+    task: str
+    seed: int
+    repeat: int
+    decision: int
+    driver: str
+    pick_a: int
+    pick_b: int
+    value_a: float | None = None
+    value_b: float | None = None
+    success_a: float | None = None
+    success_b: float | None = None
+
+    @property
+    def agree(self) -> bool:
+        return self.pick_a == self.pick_b
+
+    @property
+    def episode(self) -> tuple[str, int, int]:
+        return self.task, self.seed, self.repeat
+
+
+@dataclass(frozen=True)
+class DuelEpisode:
+    """One episode of the duel, played by ``driver``'s picks."""
+
+    task: str
+    seed: int
+    repeat: int
+    driver: str
+    success: bool
+    decisions: int
+    seconds: float
+
+
+class DuelResult:
+    """Every decision and episode of one or more :func:`duel` runs, and their summaries."""
+
+    def __init__(self, names: Sequence[str], decisions: Iterable[DuelDecision] = (),
+                 episodes: Iterable[DuelEpisode] = (), settings: dict[str, Any] | None = None):
+        if len(names) != 2 or names[0] == names[1]:
+            raise ValueError(f"a duel needs two different scorer names, got {list(names)}")
+        self.names = (str(names[0]), str(names[1]))
+        self.decisions = list(decisions)
+        self.episodes = list(episodes)
+        self.settings = dict(settings or {})
+
+    def __repr__(self) -> str:
+        return (f"DuelResult({self.names[0]!r} vs {self.names[1]!r}: {len(self.episodes)} "
+                f"episodes, {len(self.decisions)} decisions, "
+                f"{len(self.disagreements())} disagreements)")
+
+    def tasks(self) -> list[str]:
+        return sorted({d.task for d in self.decisions})
+
+    def select(self, task: str | None = None) -> DuelResult:
+        """The same result restricted to one task (``None``: all of it)."""
+        if task is None:
+            return self
+        return DuelResult(self.names, [d for d in self.decisions if d.task == task],
+                          [e for e in self.episodes if e.task == task], self.settings)
+
+    def disagreements(self) -> list[DuelDecision]:
+        return [d for d in self.decisions if not d.agree]
+
+    def agreement(self) -> float:
+        """Fraction of decisions where both scorers picked the same candidate."""
+        if not self.decisions:
+            raise ValueError("this duel has no decisions")
+        return sum(d.agree for d in self.decisions) / len(self.decisions)
+
+    def difference(self, metric: str = "value", *, resample: str = "episode", reps: int = 10_000,
+                   seed: int = 0) -> tuple[float, float, float]:
+        """Mean of a's pick minus b's pick over the disagreements, and its 95% interval.
+
+        ``metric``: ``"value"`` (look-ahead discounted return) or ``"success"`` (fraction
+        of look-ahead rollouts that reached success). ``resample``: ``"episode"`` (whole
+        episodes, the default), ``"task"`` (whole tasks: give each fitted scorer pair its
+        own task name when several fits are pooled, so the interval counts the spread
+        between fits) or ``"decision"`` (each disagreement on its own, which treats the
+        decisions of an episode as independent and is narrower than it should be).
+        """
+        if metric not in _METRICS:
+            raise ValueError(f"unknown metric {metric!r}; expected 'value' or 'success'")
+        if resample not in ("episode", "task", "decision"):
+            raise ValueError(f"unknown resample {resample!r}; expected 'episode', 'task' or "
+                             "'decision'")
+        dis = self.disagreements()
+        if not dis:
+            raise ValueError(f"{self.names[0]} and {self.names[1]} never disagreed: there is "
+                             "no difference to measure (run more episodes, or larger N)")
+        a = [getattr(d, f"{metric}_a") for d in dis]
+        b = [getattr(d, f"{metric}_b") for d in dis]
+        groups = ([d.episode for d in dis] if resample == "episode"
+                  else [d.task for d in dis] if resample == "task" else None)
+        return paired_difference(a, b, reps=reps, seed=seed, groups=groups)
+
+    def wins(self, metric: str = "value") -> dict[str, int]:
+        """Disagreements won by each scorer's pick, and ties, by ``metric``."""
+        if metric not in _METRICS:
+            raise ValueError(f"unknown metric {metric!r}; expected 'value' or 'success'")
+        out = {self.names[0]: 0, self.names[1]: 0, "tie": 0}
+        for d in self.disagreements():
+            a, b = getattr(d, f"{metric}_a"), getattr(d, f"{metric}_b")
+            out[self.names[0] if a > b else self.names[1] if b > a else "tie"] += 1
+        return out
+
+    def success_rate(self, driver: str) -> float:
+        eps = [e for e in self.episodes if e.driver == driver]
+        if not eps:
+            raise ValueError(f"no episode was driven by {driver!r}; drivers: "
+                             f"{sorted({e.driver for e in self.episodes})}")
+        return sum(e.success for e in eps) / len(eps)
+
+    def summary(self, task: str | None = None) -> dict[str, Any]:
+        """One row: decisions, agreement, disagreements, wins and both differences."""
+        part = self.select(task)
+        a, b = self.names
+        row: dict[str, Any] = {"task": task or "all", "episodes": len(part.episodes),
+                               "decisions": len(part.decisions)}
+        row["agreement"] = part.agreement() if part.decisions else math.nan
+        row["disagreements"] = len(part.disagreements())
+        w = part.wins("value")
+        row[f"{a}_wins"], row[f"{b}_wins"], row["ties"] = w[a], w[b], w["tie"]
+        for metric in _METRICS:
+            if row["disagreements"]:
+                mean, lo, hi = part.difference(metric)
+            else:
+                mean = lo = hi = math.nan
+            row[f"{metric}_diff"], row[f"{metric}_low"], row[f"{metric}_high"] = mean, lo, hi
+        return row
+
+    def to_markdown(self) -> str:
+        """A table: one row per task and one for all of them."""
+        a, b = self.names
+        lines = [f"| task | decisions | agree | disagreements | {a} wins | {b} wins | "
+                 f"return, {a} - {b} | look-ahead success, {a} - {b} |",
+                 "|---|---:|---:|---:|---:|---:|---|---|"]
+        tasks = self.tasks()
+        for task in [*tasks, None] if len(tasks) > 1 else [None]:
+            r = self.summary(task)
+
+            def cell(m: str, r: dict[str, Any] = r) -> str:
+                if not r["disagreements"]:
+                    return "-"
+                return f"{r[m + '_diff']:+.3f} [{r[m + '_low']:+.3f}, {r[m + '_high']:+.3f}]"
+
+            lines.append(f"| {r['task']} | {r['decisions']} | {r['agreement']:.2f} | "
+                         f"{r['disagreements']} | {r[a + '_wins']} | {r[b + '_wins']} | "
+                         f"{cell('value')} | {cell('success')} |")
+        return "\n".join(lines) + "\n"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"format": _FORMAT, "version": 1, "names": list(self.names),
+                "settings": self.settings,
+                "decisions": [asdict(d) for d in self.decisions],
+                "episodes": [asdict(e) for e in self.episodes]}
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write every decision and episode to one JSON file (via a temporary file)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_json()))
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> DuelResult:
+        return cls.from_json(json.loads(Path(path).read_text()), where=str(path))
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any], *, where: str = "this") -> DuelResult:
+        """The result :meth:`to_json` wrote."""
+        if data.get("format") != _FORMAT:
+            raise ValueError(f"{where} is not a duel file (format {data.get('format')!r}); "
+                             "write one with DuelResult.save")
+        return cls(data["names"], [DuelDecision(**d) for d in data["decisions"]],
+                   [DuelEpisode(**e) for e in data["episodes"]], data.get("settings"))
+
+    @classmethod
+    def merge(cls, results: Sequence[DuelResult]) -> DuelResult:
+        """Several duels of the same two scorers (e.g. one per task) as one result."""
+        if not results:
+            raise ValueError("nothing to merge")
+        names = results[0].names
+        for r in results[1:]:
+            if r.names != names:
+                raise ValueError(f"cannot merge duels of {list(names)} and {list(r.names)}")
+        return cls(names, [d for r in results for d in r.decisions],
+                   [e for r in results for e in r.episodes], results[0].settings)
+
+
+def _picker(arm: Any) -> Callable[[Any, np.ndarray], int]:
+    pick = getattr(arm, "pick", None)
+    if not callable(pick) or not isinstance(getattr(arm, "name", None), str):
+        raise TypeError(f"duel needs arms with a name and pick(obs, candidates) -> index "
+                        f"(sva_gym.evaluate.BestOfNArm), got {type(arm).__name__}")
+    return pick
+
+
+def _reseed(policy: Any, seed: int) -> None:
+    if callable(getattr(policy, "seed", None)):
+        policy.seed(int(seed))
+
+
+def duel(
+    make_env: Callable[[], gym.Env] | gym.Env,
+    policy: Any,
+    arm_a: Any,
+    arm_b: Any,
+    seeds: Iterable[int],
+    *,
+    depth: int = 3,
+    rollouts: int = 4,
+    gamma: float = 0.99,
+    driver: str = "alternate",
+    success: str | Callable[[Episode], bool] = "info",
+    task: str = "",
+    max_decisions: int | None = None,
+    stop_on_success: bool = False,
+    policy_seed: int = 0,
+    repeats: int = 1,
+    progress: bool = False,
+) -> DuelResult:
+    """Compare two best-of-N arms on the same candidates at every decision.
+
+    Args:
+        make_env: ``() -> env`` or an env; it must support snapshot/restore.
+        policy: the frozen proposer both arms draw from (reseeded per episode, and for
+            each look-ahead rollout when it has ``seed()``).
+        arm_a, arm_b: :class:`~sva_gym.evaluate.BestOfNArm` objects with the same ``n``
+            (their own scorers and lambdas).
+        seeds: reset seeds.
+        depth: policy decisions after each pick in a look-ahead rollout.
+        rollouts: look-ahead rollouts per pick (the two picks share their noise).
+        gamma: discount of the look-ahead return.
+        driver: whose pick the episode executes: ``"alternate"`` (a on even, b on odd
+            episodes), or one arm's name.
+        success: how an episode counts as a success (as in ``evaluate_arms``).
+        task: the task name stored in each record.
+        max_decisions, stop_on_success, repeats: as in ``evaluate_arms``.
+        policy_seed: offset of every policy seed.
+        progress: show a progress bar over episodes.
+    """
+    from tqdm.auto import tqdm
+
+    pick_a, pick_b = _picker(arm_a), _picker(arm_b)
+    names = (arm_a.name, arm_b.name)
+    if names[0] == names[1]:
+        raise ValueError(f"the two arms need different names, both are {names[0]!r}")
+    n_a, n_b = arm_a.best.n, arm_b.best.n
+    if n_a != n_b:
+        raise ValueError(f"both arms must choose among the same N candidates: {names[0]} has "
+                         f"n={n_a}, {names[1]} n={n_b}")
+    if driver not in ("alternate", *names):
+        raise ValueError(f"unknown driver {driver!r}; expected 'alternate', {names[0]!r} or "
+                         f"{names[1]!r}")
+    for label, v, low in (("depth", depth, 0), ("rollouts", rollouts, 1), ("repeats", repeats, 1)):
+        if not isinstance(v, int | np.integer) or v < low:
+            raise ValueError(f"{label} must be an integer >= {low}, got {v!r}")
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("no seeds to duel on")
+    env = make_env if isinstance(make_env, gym.Env) else make_env()
+    is_success = success_fn(success)
+    action_shape, _ = candidate_layout(env.action_space)
+    ndim = len(action_shape)
+    settings = {"n": int(n_a), "depth": int(depth), "rollouts": int(rollouts), "gamma": gamma,
+                "driver": driver, "policy_seed": int(policy_seed)}
+    result = DuelResult(names, settings=settings)
+    runs = [(s, r) for r in range(repeats) for s in seeds]
+    for k, (seed, rep) in enumerate(tqdm(runs, desc=f"{task} duel".strip(), disable=not progress)):
+        who = driver if driver != "alternate" else names[k % 2]
+        stream = policy_seed * 1_000_003 + seed + 7_919 * rep
+        _reseed(policy, stream)
+        t0 = time.perf_counter()
+        obs, _ = env.reset(seed=seed)
+        ret, length, t = 0.0, 0, 0
+        ok = terminated = truncated = False
+        while not (terminated or truncated):
+            if (max_decisions is not None and t >= max_decisions) or (stop_on_success and ok):
+                break
+            cands = arm_a.best.propose(obs)
+            ia, ib = int(pick_a(obs, cands)), int(pick_b(obs, cands))
+            look: dict[str, float] = {}
+            if ia != ib:
+                root = snapshot(env)
+                base = (stream * 10_007 + t) * 1_009
+                for side, i in (("a", ia), ("b", ib)):
+                    g_sum = s_sum = 0.0
+                    for j in range(rollouts):
+                        _reseed(policy, base + j + 1)
+                        g, _, reached = _rollout_return(env, policy, cands[i], depth, gamma, ndim)
+                        restore(env, root)
+                        g_sum, s_sum = g_sum + g, s_sum + float(reached)
+                    look[f"value_{side}"] = g_sum / rollouts
+                    look[f"success_{side}"] = s_sum / rollouts
+                _reseed(policy, base)
+            result.decisions.append(DuelDecision(task, seed, rep, t, who, ia, ib, **look))
+            ex = execute(env, cands[ia if who == names[0] else ib], action_ndim=ndim)
+            obs, ret, length = ex.obs, ret + ex.raw_reward, length + ex.steps
+            ok = ok or ex.success
+            terminated, truncated = ex.terminated, ex.truncated
+            t += 1
+        ep = Episode(seed, False, ret, length, t, terminated, truncated, {"info_success": ok})
+        result.episodes.append(DuelEpisode(task, seed, rep, who, bool(is_success(ep)), t,
+                                           round(time.perf_counter() - t0, 3)))
+    return result

@@ -1,0 +1,195 @@
+import json
+
+import numpy as np
+import pytest
+
+from sva_gym.duel import DuelDecision, DuelResult, duel
+from sva_gym.envs import BanditEnv, CorridorEnv
+from sva_gym.evaluate import BestOfNArm, evaluate_arms
+from sva_gym.metrics import paired_difference
+
+
+class Fixed:
+    """Always proposes the same candidates; its continuation draws uniform actions (with
+    ``cands=None`` every draw is uniform)."""
+
+    def __init__(self, cands, n_actions=2):
+        self.cands, self.n_actions = (None if cands is None else np.asarray(cands)), n_actions
+        self.rng = np.random.default_rng(0)
+
+    def sample(self, obs, n):
+        if self.cands is not None and n == len(self.cands):
+            return self.cands.copy()
+        return self.rng.integers(0, self.n_actions, size=n)
+
+    def seed(self, s):
+        self.rng = np.random.default_rng(s)
+
+
+class ByValue:
+    """Scores discrete action ``a`` by ``values[a]``."""
+
+    def __init__(self, values):
+        self.values = np.asarray(values, float)
+
+    def predict(self, obs, cands):
+        v = self.values[np.asarray(cands)]
+        return v, np.zeros_like(v)
+
+
+class ByPosition:
+    """Scores candidate ``i`` by ``order[i]``, whatever it is."""
+
+    def __init__(self, order):
+        self.order = np.asarray(order, float)
+
+    def predict(self, obs, cands):
+        return self.order[: len(cands)].copy(), np.zeros(len(cands))
+
+
+def arm(policy, scorer, name, n=3):
+    return BestOfNArm(policy, scorer, n=n, lambda_u=0.0, lambda_p=0.0, name=name)
+
+
+def test_bandit_duel_has_exact_values():
+    pi = Fixed([0, 1, 2])
+    good, bad = arm(pi, ByValue([0, 1, 2]), "good"), arm(pi, ByValue([2, 1, 0]), "bad")
+    res = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), pi, good, bad, seeds=range(4), depth=0,
+               rollouts=2)
+    assert [(d.pick_a, d.pick_b) for d in res.decisions] == [(2, 0)] * 4
+    assert all(d.value_a == 1.0 and d.value_b == 0.0 for d in res.decisions)
+    assert all(d.success_a == 1.0 and d.success_b == 0.0 for d in res.decisions)
+    assert res.agreement() == 0.0
+    assert res.difference("value") == (1.0, 1.0, 1.0)
+    assert res.difference("success", resample="decision") == (1.0, 1.0, 1.0)
+    assert res.wins() == {"good": 4, "bad": 0, "tie": 0}
+    # alternate drivers: good plays seeds 0 and 2, bad 1 and 3
+    assert [e.driver for e in res.episodes] == ["good", "bad", "good", "bad"]
+    assert res.success_rate("good") == 1.0 and res.success_rate("bad") == 0.0
+    row = res.summary()
+    assert (row["agreement"], row["disagreements"], row["good_wins"], row["value_diff"]) == \
+        (0.0, 4, 4, 1.0)
+
+
+def test_agreeing_scorers_get_no_lookahead():
+    pi = Fixed([0, 1, 2])
+    a, b = arm(pi, ByValue([0, 1, 2]), "a"), arm(pi, ByValue([0, 0.5, 3]), "b")
+    res = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), pi, a, b, seeds=range(3), depth=0)
+    assert res.agreement() == 1.0
+    assert all(d.value_a is None for d in res.decisions)
+    with pytest.raises(ValueError, match="never disagreed"):
+        res.difference()
+    assert "| all | 3 | 1.00 | 0 | 0 | 0 | - | - |" in res.to_markdown()
+
+
+def test_equivalent_picks_tie_exactly_under_common_noise():
+    # two copies of "right": the scorers pick different indices of the same action, and the
+    # random continuation is reseeded alike for both, so every look-ahead ties exactly
+    pi = Fixed([1, 1])
+    a, b = arm(pi, ByPosition([1, 0]), "a", n=2), arm(pi, ByPosition([0, 1]), "b", n=2)
+    res = duel(lambda: CorridorEnv(length=6, max_steps=30), pi, a, b, seeds=range(2), depth=8,
+               rollouts=3)
+    dis = res.disagreements()
+    assert len(dis) == len(res.decisions) > 0
+    values = [d.value_a for d in dis]
+    assert len(set(values)) > 1  # the continuation noise does move the return
+    assert all(d.value_a == d.value_b and d.success_a == d.success_b for d in dis)
+    assert res.difference() == (0.0, 0.0, 0.0)
+
+
+def test_lookahead_restores_the_env():
+    # the driver always goes right: 5 decisions to the end of a 5-cell corridor, as without
+    # any look-ahead, although each look-ahead walks the corridor too
+    pi = Fixed([0, 1])
+    right, left = arm(pi, ByValue([0, 1]), "right", n=2), arm(pi, ByValue([1, 0]), "left", n=2)
+    res = duel(lambda: CorridorEnv(length=5, max_steps=20), pi, right, left, seeds=[0, 1],
+               depth=4, rollouts=2, driver="right")
+    plain = evaluate_arms(lambda: CorridorEnv(length=5, max_steps=20), pi, [right], seeds=[0, 1])
+    assert [e.decisions for e in res.episodes] == [r.decisions for r in plain.records] == [5, 5]
+    assert [e.success for e in res.episodes] == [True, True]
+    assert all(d.driver == "right" for d in res.decisions)
+    assert res.difference("success")[0] > 0
+
+
+def test_task_resample_groups_whole_tasks(tmp_path):
+    pi = Fixed([0, 1, 2])
+    good, bad = arm(pi, ByValue([0, 1, 2]), "good"), arm(pi, ByValue([2, 1, 0]), "bad")
+    parts = [duel(lambda r=r: BanditEnv(r), pi, good, bad, seeds=range(k), depth=0, task=t)
+             for r, k, t in (([0.0, 0.5, 1.0], 2, "x"), ([0.0, 0.5, 3.0], 3, "y"))]
+    res = DuelResult.merge(parts)
+    assert res.tasks() == ["x", "y"]
+    diffs = [d.value_a - d.value_b for d in res.decisions]
+    assert diffs == [1.0, 1.0, 3.0, 3.0, 3.0]
+    assert res.difference(resample="task") == paired_difference(
+        [d.value_a for d in res.decisions], [d.value_b for d in res.decisions],
+        groups=["x", "x", "y", "y", "y"])
+    assert res.difference(resample="task")[1:] == (1.0, 3.0)
+    assert res.select("y").summary("y")["value_diff"] == 3.0
+    table = res.to_markdown()
+    assert "| x | 2 |" in table and "| y | 3 |" in table and "| all | 5 |" in table
+    # a save/load round trip keeps every decision and episode
+    path = res.save(tmp_path / "duel.json")
+    back = DuelResult.load(path)
+    assert back.names == res.names and back.decisions == res.decisions
+    assert back.episodes == res.episodes and back.settings == res.settings
+    assert json.loads(path.read_text())["format"] == "sva-gym/duel"
+
+
+def test_bad_input_is_refused(tmp_path):
+    pi = Fixed([0, 1, 2])
+    env = lambda: BanditEnv([0.0, 1.0, 2.0])  # noqa: E731
+    a, b = arm(pi, ByValue([0, 1, 2]), "a"), arm(pi, ByValue([2, 1, 0]), "b")
+    with pytest.raises(ValueError, match="same N candidates"):
+        duel(env, pi, a, arm(pi, ByValue([2, 1, 0]), "b", n=2), seeds=[0])
+    with pytest.raises(ValueError, match="different names"):
+        duel(env, pi, a, arm(pi, ByValue([2, 1, 0]), "a"), seeds=[0])
+    with pytest.raises(ValueError, match="unknown driver 'c'"):
+        duel(env, pi, a, b, seeds=[0], driver="c")
+    with pytest.raises(ValueError, match="rollouts must be an integer >= 1"):
+        duel(env, pi, a, b, seeds=[0], rollouts=0)
+    with pytest.raises(ValueError, match="depth must be an integer >= 0"):
+        duel(env, pi, a, b, seeds=[0], depth=-1)
+    with pytest.raises(ValueError, match="no seeds"):
+        duel(env, pi, a, b, seeds=[])
+    with pytest.raises(TypeError, match="pick"):
+        duel(env, pi, object(), b, seeds=[0])
+    res = duel(env, pi, a, b, seeds=[0], depth=0)
+    with pytest.raises(ValueError, match="unknown metric"):
+        res.difference("return")
+    with pytest.raises(ValueError, match="unknown resample"):
+        res.difference(resample="cell")
+    with pytest.raises(ValueError, match="no episode was driven by 'c'"):
+        res.success_rate("c")
+    with pytest.raises(ValueError, match="two different scorer names"):
+        DuelResult(["a", "a"])
+    other = DuelResult(["a", "c"], [DuelDecision("t", 0, 0, 0, "a", 0, 0)])
+    with pytest.raises(ValueError, match="cannot merge"):
+        DuelResult.merge([res, other])
+    (tmp_path / "x.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(ValueError, match="not a duel file"):
+        DuelResult.load(tmp_path / "x.json")
+
+
+def test_run_task_duel_stage_and_report(tmp_path):
+    from sva_gym.bench import Settings, render_report, run_task
+
+    s = Settings(seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, rollout_depth=2,
+                 arms=(), n=2, lambda_u=0.0, lambda_p=0.0, qmodel={"epochs": 2},
+                 duel_repeats=2, duel_depth=1, duel_rollouts=2)
+    out = run_task(CorridorEnv, Fixed(None), s, task="corridor", log=lambda m: None)
+    res = DuelResult.from_json(out["duel"])
+    assert res.names == ("sva", "preference") and out["preference"]["pairs"] > 0
+    # every held-out seed, twice; the drivers alternate
+    assert [(e.seed, e.repeat) for e in res.episodes] == [(3, 0), (4, 0), (3, 1), (4, 1)]
+    assert [e.driver for e in res.episodes] == ["sva", "preference"] * 2
+    assert res.settings == {"n": 2, "depth": 1, "rollouts": 2, "gamma": 0.99,
+                            "driver": "alternate", "policy_seed": 4}
+    assert sum(e.decisions for e in res.episodes) == len(res.decisions)
+    text = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
+                          "tasks": [out]}, tmp_path)
+    assert "### Head to head: SVA against the preference scorer" in text
+    assert f"| all | {len(res.decisions)} | {res.agreement():.2f} |" in text
+    assert DuelResult.load(tmp_path / "duel.json").decisions == res.decisions
+    assert "duel" not in run_task(CorridorEnv, Fixed(None), Settings(
+        seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, arms=(),
+        qmodel={"epochs": 2}), task="corridor", log=lambda m: None)
