@@ -256,9 +256,16 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
+    if args.duel_repeats < 0:
+        raise ValueError(f"--duel-repeats must be >= 0, got {args.duel_repeats}")
     if args.q is None:
-        _run_pipeline(args, _pipeline_settings(args, arms=arms))
+        _run_pipeline(args, _pipeline_settings(args, arms=arms, duel_repeats=args.duel_repeats,
+                                               duel_depth=args.duel_depth,
+                                               duel_rollouts=args.duel_rollouts))
         return 0
+    if args.duel_repeats:
+        raise ValueError("--duel-repeats needs the preference scorer fitted on the searched "
+                         "data; leave out --q to run it")
     # A Q-model trained elsewhere: every given seed is held out; arms that need no other model.
     from sva_gym.evaluate import BaseArm, BestOfNArm, OracleArm, VoteArm, evaluate_arms
     from sva_gym.qmodel import QModel
@@ -472,6 +479,14 @@ def _parser() -> argparse.ArgumentParser:
                         "base,sva)")
     e.add_argument("--q", help="evaluate with this QModel instead of searching and training")
     e.add_argument("--json", help="also write every raw episode outcome here")
+    e.add_argument("--duel-repeats", type=int, default=0,
+                   help="also pit SVA against the preference scorer decision by decision on "
+                        "the held-out seeds, this many episodes per seed (sva_gym.duel; "
+                        "default 0: skip)")
+    e.add_argument("--duel-depth", type=positive_int, default=3,
+                   help="policy decisions each disagreeing pick is rolled out for")
+    e.add_argument("--duel-rollouts", type=positive_int, default=4,
+                   help="look-ahead rollouts per disagreeing pick")
     e.set_defaults(fn=_cmd_eval)
 
     sc = sub.add_parser("scale", help="success and latency against N (SVA, optionally the "

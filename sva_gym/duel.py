@@ -308,8 +308,9 @@ def duel(
         depth: policy decisions after each pick in a look-ahead rollout.
         rollouts: look-ahead rollouts per pick (the two picks share their noise).
         gamma: discount of the look-ahead return.
-        driver: whose pick the episode executes: ``"alternate"`` (a on even, b on odd
-            episodes), or one arm's name.
+        driver: whose pick the episode executes: ``"alternate"`` (a on the even-numbered
+            seeds of even repeats and the odd-numbered seeds of odd repeats, b on the others,
+            so with two repeats each seed is driven by both), or one arm's name.
         success: how an episode counts as a success (as in ``evaluate_arms``).
         task: the task name stored in each record.
         max_decisions, stop_on_success, repeats: as in ``evaluate_arms``.
@@ -342,9 +343,9 @@ def duel(
     settings = {"n": int(n_a), "depth": int(depth), "rollouts": int(rollouts), "gamma": gamma,
                 "driver": driver, "policy_seed": int(policy_seed)}
     result = DuelResult(names, settings=settings)
-    runs = [(s, r) for r in range(repeats) for s in seeds]
-    for k, (seed, rep) in enumerate(tqdm(runs, desc=f"{task} duel".strip(), disable=not progress)):
-        who = driver if driver != "alternate" else names[k % 2]
+    runs = [(i, s, r) for r in range(repeats) for i, s in enumerate(seeds)]
+    for i, seed, rep in tqdm(runs, desc=f"{task} duel".strip(), disable=not progress):
+        who = driver if driver != "alternate" else names[(i + rep) % 2]
         stream = policy_seed * 1_000_003 + seed + 7_919 * rep
         _reseed(policy, stream)
         t0 = time.perf_counter()

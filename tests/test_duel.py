@@ -181,7 +181,7 @@ def test_run_task_duel_stage_and_report(tmp_path):
     assert res.names == ("sva", "preference") and out["preference"]["pairs"] > 0
     # every held-out seed, twice; the drivers alternate
     assert [(e.seed, e.repeat) for e in res.episodes] == [(3, 0), (4, 0), (3, 1), (4, 1)]
-    assert [e.driver for e in res.episodes] == ["sva", "preference"] * 2
+    assert [e.driver for e in res.episodes] == ["sva", "preference", "preference", "sva"]
     assert res.settings == {"n": 2, "depth": 1, "rollouts": 2, "gamma": 0.99,
                             "driver": "alternate", "policy_seed": 4}
     assert sum(e.decisions for e in res.episodes) == len(res.decisions)
@@ -193,3 +193,20 @@ def test_run_task_duel_stage_and_report(tmp_path):
     assert "duel" not in run_task(CorridorEnv, Fixed(None), Settings(
         seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, arms=(),
         qmodel={"epochs": 2}), task="corridor", log=lambda m: None)
+
+
+def test_cli_eval_duel(tmp_path, capsys):
+    from sva_gym.cli import main
+    from tests.test_evaluate import CARTPOLE, TINY
+
+    assert main(["eval", *CARTPOLE, *TINY, "--arms", "base", "--duel-repeats", "1",
+                 "--duel-depth", "1", "--duel-rollouts", "2", "--out", str(tmp_path)]) == 0
+    assert "### Head to head: SVA against the preference scorer" in capsys.readouterr().out
+    res = DuelResult.load(tmp_path / "duel.json")
+    assert [e.seed for e in res.episodes] == [3, 4]  # the held-out seeds, once each
+    assert (res.settings["depth"], res.settings["rollouts"], res.settings["n"]) == (1, 2, 2)
+    assert main(["eval", *CARTPOLE, *TINY, "--duel-repeats", "-1", "--out", "x"]) == 2
+    assert "--duel-repeats must be >= 0, got -1" in capsys.readouterr().err
+    assert main(["eval", *CARTPOLE, "--q", "q.pt", "--seeds", "0:2", "--duel-repeats", "1"]) == 2
+    assert "leave out --q" in capsys.readouterr().err
+    assert not (tmp_path.parent / "x").exists()
