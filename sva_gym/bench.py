@@ -99,6 +99,7 @@ class Settings:
     duel_repeats: int = 0  # episodes per held-out seed (0: skip)
     duel_depth: int = 3
     duel_rollouts: int = 4
+    duel_reference: bool = False  # also look ahead from the policy's own sample at every decision
     calib_seeds: int = 0  # held-out seeds searched for calibration (0: skip)
     calib_decisions: int = 10
     qmodel: dict[str, Any] = field(default_factory=dict)
@@ -364,6 +365,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         t0 = time.perf_counter()
         res = duel(env, policy, builders["sva"](), builders["preference"](), held,
                    depth=s.duel_depth, rollouts=s.duel_rollouts, gamma=s.gamma,
+                   reference=s.duel_reference,
                    success=s.success, task=task, max_decisions=s.max_decisions,
                    stop_on_success=s.stop_on_success, policy_seed=4, repeats=s.duel_repeats)
         out["duel"] = res.to_json()
@@ -653,7 +655,10 @@ def render_report(report: dict[str, Any], out: Path) -> str:
                   "for both; the differences are SVA's pick minus the preference scorer's "
                   "(discounted return, and the share of rollouts that reached success), with "
                   "95% intervals that resample whole episodes. The episodes alternate "
-                  "between the two as drivers.", "", duel.to_markdown()]
+                  "between the two as drivers." + (
+                      " The last two columns compare each scorer's pick with the policy's "
+                      "own first sample (what the base policy would execute) at every "
+                      "decision." if st.get("reference") else ""), "", duel.to_markdown()]
         if len(duel.tasks()) > 1 and duel.disagreements():
             d, lo, hi = duel.difference("value", resample="task")
             lines += [f"Return difference with whole tasks resampled (each task is one search "

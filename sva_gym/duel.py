@@ -70,7 +70,9 @@ _METRICS = ("value", "success")
 @dataclass(frozen=True)
 class DuelDecision:
     """One decision: both scorers' picks among the same candidates and, where they differ,
-    each pick's look-ahead (mean discounted return and success fraction over the rollouts)."""
+    each pick's look-ahead (mean discounted return and success fraction over the rollouts).
+    With ``reference``, every decision has the look-ahead of both picks and of the
+    candidate the policy sampled first (``value_ref``, ``success_ref``)."""
 
     task: str
     seed: int
@@ -83,6 +85,8 @@ class DuelDecision:
     value_b: float | None = None
     success_a: float | None = None
     success_b: float | None = None
+    value_ref: float | None = None
+    success_ref: float | None = None
 
     @property
     def agree(self) -> bool:
@@ -168,6 +172,29 @@ class DuelResult:
                   else [d.task for d in dis] if resample == "task" else None)
         return paired_difference(a, b, reps=reps, seed=seed, groups=groups)
 
+    def gain(self, name: str, metric: str = "value", *, resample: str = "episode",
+             reps: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
+        """Mean of ``name``'s pick minus the policy's own first sample over every decision,
+        and its 95% interval (needs a duel run with ``reference=True``): what choosing
+        among N buys per decision, on the scale the disagreements are measured in."""
+        if name not in self.names:
+            raise ValueError(f"unknown scorer {name!r}; this duel has {list(self.names)}")
+        if metric not in _METRICS:
+            raise ValueError(f"unknown metric {metric!r}; expected 'value' or 'success'")
+        if resample not in ("episode", "task", "decision"):
+            raise ValueError(f"unknown resample {resample!r}; expected 'episode', 'task' or "
+                             "'decision'")
+        rows = [d for d in self.decisions if d.value_ref is not None]
+        if not rows:
+            raise ValueError("this duel has no reference look-aheads: run duel(..., "
+                             "reference=True)")
+        side = "a" if name == self.names[0] else "b"
+        a = [getattr(d, f"{metric}_{side}") for d in rows]
+        b = [getattr(d, f"{metric}_ref") for d in rows]
+        groups = ([d.episode for d in rows] if resample == "episode"
+                  else [d.task for d in rows] if resample == "task" else None)
+        return paired_difference(a, b, reps=reps, seed=seed, groups=groups)
+
     def wins(self, metric: str = "value") -> dict[str, int]:
         """Disagreements won by each scorer's pick, and ties, by ``metric``."""
         if metric not in _METRICS:
@@ -201,14 +228,22 @@ class DuelResult:
             else:
                 mean = lo = hi = math.nan
             row[f"{metric}_diff"], row[f"{metric}_low"], row[f"{metric}_high"] = mean, lo, hi
+        if any(d.value_ref is not None for d in part.decisions):
+            for name in self.names:
+                mean, lo, hi = part.gain(name)
+                row[f"{name}_gain"], row[f"{name}_gain_low"], row[f"{name}_gain_high"] = \
+                    mean, lo, hi
         return row
 
     def to_markdown(self) -> str:
         """A table: one row per task and one for all of them."""
         a, b = self.names
+        ref = any(d.value_ref is not None for d in self.decisions)
         lines = [f"| task | decisions | agree | disagreements | {a} wins | {b} wins | "
-                 f"return, {a} - {b} | look-ahead success, {a} - {b} |",
-                 "|---|---:|---:|---:|---:|---:|---|---|"]
+                 f"return, {a} - {b} | look-ahead success, {a} - {b} |"
+                 + (f" return, {a} - policy sample | return, {b} - policy sample |" if ref
+                    else ""),
+                 "|---|---:|---:|---:|---:|---:|---|---|" + ("---|---|" if ref else "")]
         tasks = self.tasks()
         for task in [*tasks, None] if len(tasks) > 1 else [None]:
             r = self.summary(task)
@@ -218,9 +253,13 @@ class DuelResult:
                     return "-"
                 return f"{r[m + '_diff']:+.3f} [{r[m + '_low']:+.3f}, {r[m + '_high']:+.3f}]"
 
-            lines.append(f"| {r['task']} | {r['decisions']} | {r['agreement']:.2f} | "
-                         f"{r['disagreements']} | {r[a + '_wins']} | {r[b + '_wins']} | "
-                         f"{cell('value')} | {cell('success')} |")
+            line = (f"| {r['task']} | {r['decisions']} | {r['agreement']:.2f} | "
+                    f"{r['disagreements']} | {r[a + '_wins']} | {r[b + '_wins']} | "
+                    f"{cell('value')} | {cell('success')} |")
+            if ref:
+                line += "".join(f" {r[n + '_gain']:+.3f} [{r[n + '_gain_low']:+.3f}, "
+                                f"{r[n + '_gain_high']:+.3f}] |" for n in self.names)
+            lines.append(line)
         return "\n".join(lines) + "\n"
 
     def to_json(self) -> dict[str, Any]:
@@ -287,6 +326,7 @@ def duel(
     depth: int = 3,
     rollouts: int = 4,
     gamma: float = 0.99,
+    reference: bool = False,
     driver: str = "alternate",
     success: str | Callable[[Episode], bool] = "info",
     task: str = "",
@@ -308,6 +348,10 @@ def duel(
         depth: policy decisions after each pick in a look-ahead rollout.
         rollouts: look-ahead rollouts per pick (the two picks share their noise).
         gamma: discount of the look-ahead return.
+        reference: look ahead at every decision, from both picks and from the candidate the
+            policy sampled first (what the base policy would execute), for
+            :meth:`DuelResult.gain`; about three times the simulator time of the default,
+            which looks ahead only where the picks differ.
         driver: whose pick the episode executes: ``"alternate"`` (a on the even-numbered
             seeds of even repeats and the odd-numbered seeds of odd repeats, b on the others,
             so with two repeats each seed is driven by both), or one arm's name.
@@ -341,7 +385,7 @@ def duel(
     action_shape, _ = candidate_layout(env.action_space)
     ndim = len(action_shape)
     settings = {"n": int(n_a), "depth": int(depth), "rollouts": int(rollouts), "gamma": gamma,
-                "driver": driver, "policy_seed": int(policy_seed)}
+                "driver": driver, "policy_seed": int(policy_seed), "reference": bool(reference)}
     result = DuelResult(names, settings=settings)
     runs = [(i, s, r) for r in range(repeats) for i, s in enumerate(seeds)]
     for i, seed, rep in tqdm(runs, desc=f"{task} duel".strip(), disable=not progress):
@@ -358,18 +402,22 @@ def duel(
             cands = arm_a.best.propose(obs)
             ia, ib = int(pick_a(obs, cands)), int(pick_b(obs, cands))
             look: dict[str, float] = {}
-            if ia != ib:
+            if ia != ib or reference:
                 root = snapshot(env)
                 base = (stream * 10_007 + t) * 1_009
-                for side, i in (("a", ia), ("b", ib)):
-                    g_sum = s_sum = 0.0
-                    for j in range(rollouts):
-                        _reseed(policy, base + j + 1)
-                        g, _, reached = _rollout_return(env, policy, cands[i], depth, gamma, ndim)
-                        restore(env, root)
-                        g_sum, s_sum = g_sum + g, s_sum + float(reached)
-                    look[f"value_{side}"] = g_sum / rollouts
-                    look[f"success_{side}"] = s_sum / rollouts
+                done: dict[int, tuple[float, float]] = {}
+                sides = (("a", ia), ("b", ib), ("ref", 0)) if reference else (("a", ia), ("b", ib))
+                for side, i in sides:
+                    if i not in done:
+                        g_sum = s_sum = 0.0
+                        for j in range(rollouts):
+                            _reseed(policy, base + j + 1)
+                            g, _, reached = _rollout_return(env, policy, cands[i], depth, gamma,
+                                                            ndim)
+                            restore(env, root)
+                            g_sum, s_sum = g_sum + g, s_sum + float(reached)
+                        done[i] = (g_sum / rollouts, s_sum / rollouts)
+                    look[f"value_{side}"], look[f"success_{side}"] = done[i]
                 _reseed(policy, base)
             result.decisions.append(DuelDecision(task, seed, rep, t, who, ia, ib, **look))
             ex = execute(env, cands[ia if who == names[0] else ib], action_ndim=ndim)

@@ -71,6 +71,32 @@ def test_bandit_duel_has_exact_values():
         (0.0, 4, 4, 1.0)
 
 
+def test_reference_measures_each_pick_against_the_policys_own_sample():
+    # candidates [1, 2, 0]: the policy's first sample is action 1, worth 0.5
+    pi = Fixed([1, 2, 0])
+    good, bad = arm(pi, ByValue([0, 1, 2]), "good"), arm(pi, ByValue([0, 2, 1]), "bad")
+    res = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), pi, good, bad, seeds=range(3), depth=0,
+               reference=True)
+    # "bad" picks the policy's own sample: no gain; "good" gains 0.5 at every decision
+    assert [(d.pick_a, d.pick_b, d.value_ref) for d in res.decisions] == [(1, 0, 0.5)] * 3
+    assert res.gain("good") == (0.5, 0.5, 0.5) and res.gain("bad") == (0.0, 0.0, 0.0)
+    assert res.gain("good", "success") == (1.0, 1.0, 1.0)
+    row = res.summary()
+    assert (row["good_gain"], row["bad_gain"]) == (0.5, 0.0)
+    assert "return, good - policy sample |" in res.to_markdown()
+    assert "+0.500 [+0.500, +0.500] | +0.000 [+0.000, +0.000] |" in res.to_markdown()
+    # agreeing decisions are looked ahead too when there is a reference
+    same = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), pi, good,
+                arm(pi, ByValue([0, 1, 2]), "copy"), seeds=range(2), depth=0, reference=True)
+    assert same.agreement() == 1.0 and same.gain("copy") == (0.5, 0.5, 0.5)
+    with pytest.raises(ValueError, match="unknown scorer 'c'"):
+        res.gain("c")
+    plain = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), pi, good, bad, seeds=[0], depth=0)
+    with pytest.raises(ValueError, match="reference=True"):
+        plain.gain("good")
+    assert "policy sample" not in plain.to_markdown()
+
+
 def test_agreeing_scorers_get_no_lookahead():
     pi = Fixed([0, 1, 2])
     a, b = arm(pi, ByValue([0, 1, 2]), "a"), arm(pi, ByValue([0, 0.5, 3]), "b")
@@ -183,13 +209,22 @@ def test_run_task_duel_stage_and_report(tmp_path):
     assert [(e.seed, e.repeat) for e in res.episodes] == [(3, 0), (4, 0), (3, 1), (4, 1)]
     assert [e.driver for e in res.episodes] == ["sva", "preference", "preference", "sva"]
     assert res.settings == {"n": 2, "depth": 1, "rollouts": 2, "gamma": 0.99,
-                            "driver": "alternate", "policy_seed": 4}
+                            "driver": "alternate", "policy_seed": 4, "reference": False}
     assert sum(e.decisions for e in res.episodes) == len(res.decisions)
     text = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
                           "tasks": [out]}, tmp_path)
     assert "### Head to head: SVA against the preference scorer" in text
     assert f"| all | {len(res.decisions)} | {res.agreement():.2f} |" in text
     assert DuelResult.load(tmp_path / "duel.json").decisions == res.decisions
+    assert "policy sample" not in text
+    from dataclasses import replace
+
+    ref = run_task(CorridorEnv, Fixed(None), replace(s, duel_reference=True), task="corridor",
+                   log=lambda m: None)
+    text = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
+                          "tasks": [ref]}, tmp_path)
+    assert "compare each scorer's pick with the policy's own first sample" in text
+    assert all(d["value_ref"] is not None for d in ref["duel"]["decisions"])
     assert "duel" not in run_task(CorridorEnv, Fixed(None), Settings(
         seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, arms=(),
         qmodel={"epochs": 2}), task="corridor", log=lambda m: None)
