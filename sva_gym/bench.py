@@ -467,8 +467,10 @@ PROFILES: dict[str, Settings] = {
     # resamples of the searched states, and lambda_u 3 in the sweep in place of 0.5 (on two
     # validation rounds: +0.09 [+0.04, +0.13] over quick-v8's Q at N = 32, +0.00 at N = 8;
     # the members' spread catches push's and pick-place's tails at lambda_u 3; BENCHMARKS.md)
+    # (+ the head-to-head duel of SVA and the preference scorer on the held-out seeds, a
+    # diagnostic after every other stage that changes none of their numbers)
     "quick": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
-                     lambda_u_grid=(0.0, 3.0)),
+                     lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True),
     "quick-v8": _QUICK_V8,
     # quick-v6 with 24 simulations per decision (about 3x its search; on held-back validation
     # states its Q picked the best candidate more often than the preference scorer did; first
@@ -498,7 +500,7 @@ PROFILES: dict[str, Settings] = {
         calib_decisions=20, val_repeats=2,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
         qmodel=_DEEP_Q, search_prior="uniform", lambda_select="paired",
-        scale_scorers=SCALE_SCORERS,
+        scale_scorers=SCALE_SCORERS, duel_repeats=1, duel_reference=True,
     ),
 }
 

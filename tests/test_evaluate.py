@@ -450,7 +450,9 @@ def test_bench_profiles_and_q_inputs():
     assert PROFILES["quick-v8"] == replace(PROFILES["quick-v7"], lambda_select="paired",
                                            scale_scorers=("sva", "preference"))
     assert PROFILES["quick"] == replace(PROFILES["quick-v8"], lambda_u_grid=(0.0, 3.0), qmodel={
-        **PROFILES["quick-v8"].qmodel, "bootstrap_states": True})
+        **PROFILES["quick-v8"].qmodel, "bootstrap_states": True}, duel_repeats=2,
+        duel_reference=True)
+    assert PROFILES["quick-v8"].duel_repeats == 0 and PROFILES["full"].duel_repeats == 1
     assert "bootstrap_states" not in PROFILES["quick-v8"].qmodel
     assert PROFILES["quick-v7"].scale_scorers == ("sva",)
     assert PROFILES["full"].scale_scorers == ("sva", "preference")

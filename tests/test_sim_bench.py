@@ -51,6 +51,13 @@ def test_profile_runs_every_stage(tmp_path, profile):
         assert (tmp_path / name).stat().st_size > 0
     text = (tmp_path / "report.md").read_text()
     assert "### Arms on held-out seeds" in text and "| scorer | N | success |" in text
+    from sva_gym.duel import DuelResult
+
+    duel = DuelResult.load(tmp_path / "duel.json")  # the head-to-head, on the held-out seeds
+    assert len(duel.episodes) == len(task["held_out_seeds"]) * settings.duel_repeats
+    assert {e.seed for e in duel.episodes} == set(task["held_out_seeds"])
+    assert all(d.value_ref is not None for d in duel.decisions)
+    assert "### Head to head: SVA against the preference scorer" in text
 
 
 def test_cli_bench_caps_decisions(tmp_path, capsys):
