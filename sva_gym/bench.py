@@ -237,6 +237,12 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     if unknown or not s.scale_scorers or len(set(s.scale_scorers)) != len(s.scale_scorers):
         raise ValueError(f"scale_scorers must be a tuple of distinct names from "
                          f"{list(SCALE_SCORERS)}, got {s.scale_scorers!r}")
+    for name in ("duel_repeats", "duel_depth"):
+        v = getattr(s, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+    if not isinstance(s.duel_rollouts, int) or s.duel_rollouts < 1:
+        raise ValueError(f"duel_rollouts must be an integer >= 1, got {s.duel_rollouts!r}")
     if s.val_seeds and not (s.lambda_u_grid and s.lambda_p_grid):
         raise ValueError("the lambda sweep needs at least one value in lambda_u_grid and in "
                          "lambda_p_grid; give both, or no val_seeds (no sweep)")

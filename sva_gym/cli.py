@@ -256,8 +256,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
-    if args.duel_repeats < 0:
-        raise ValueError(f"--duel-repeats must be >= 0, got {args.duel_repeats}")
+    if args.duel_repeats < 0 or args.duel_depth < 0:
+        raise ValueError(f"--duel-repeats and --duel-depth must be >= 0, got "
+                         f"{args.duel_repeats} and {args.duel_depth}")
     if args.q is None:
         _run_pipeline(args, _pipeline_settings(args, arms=arms, duel_repeats=args.duel_repeats,
                                                duel_depth=args.duel_depth,
@@ -483,7 +484,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="also pit SVA against the preference scorer decision by decision on "
                         "the held-out seeds, this many episodes per seed (sva_gym.duel; "
                         "default 0: skip)")
-    e.add_argument("--duel-depth", type=positive_int, default=3,
+    e.add_argument("--duel-depth", type=int, default=3,
                    help="policy decisions each disagreeing pick is rolled out for")
     e.add_argument("--duel-rollouts", type=positive_int, default=4,
                    help="look-ahead rollouts per disagreeing pick")

@@ -48,10 +48,11 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -61,10 +62,15 @@ from sva_gym.rollout import Episode, candidate_layout, execute, success_fn
 from sva_gym.rollout_returns import _rollout_return
 from sva_gym.snapshot import restore, snapshot
 
+if TYPE_CHECKING:
+    from sva_gym.evaluate import BestOfNArm
+
 __all__ = ["DuelDecision", "DuelEpisode", "DuelResult", "duel"]
 
 _FORMAT = "sva-gym/duel"
 _METRICS = ("value", "success")
+# settings two duels must share to be pooled
+_SAME = ("n", "depth", "rollouts", "gamma", "reference", "driver")
 
 
 @dataclass(frozen=True)
@@ -236,14 +242,14 @@ class DuelResult:
         return row
 
     def to_markdown(self) -> str:
-        """A table: one row per task and one for all of them."""
+        """A table: one row per task and one for all of them (wins and ties by return)."""
         a, b = self.names
         ref = any(d.value_ref is not None for d in self.decisions)
-        lines = [f"| task | decisions | agree | disagreements | {a} wins | {b} wins | "
+        lines = [f"| task | decisions | agree | disagreements | {a} wins | {b} wins | ties | "
                  f"return, {a} - {b} | look-ahead success, {a} - {b} |"
                  + (f" return, {a} - policy sample | return, {b} - policy sample |" if ref
                     else ""),
-                 "|---|---:|---:|---:|---:|---:|---|---|" + ("---|---|" if ref else "")]
+                 "|---|---:|---:|---:|---:|---:|---:|---|---|" + ("---|---|" if ref else "")]
         tasks = self.tasks()
         for task in [*tasks, None] if len(tasks) > 1 else [None]:
             r = self.summary(task)
@@ -255,7 +261,7 @@ class DuelResult:
 
             line = (f"| {r['task']} | {r['decisions']} | {r['agreement']:.2f} | "
                     f"{r['disagreements']} | {r[a + '_wins']} | {r[b + '_wins']} | "
-                    f"{cell('value')} | {cell('success')} |")
+                    f"{r['ties']} | {cell('value')} | {cell('success')} |")
             if ref:
                 line += "".join(f" {r[n + '_gain']:+.3f} [{r[n + '_gain_low']:+.3f}, "
                                 f"{r[n + '_gain_high']:+.3f}] |" for n in self.names)
@@ -287,6 +293,9 @@ class DuelResult:
         if data.get("format") != _FORMAT:
             raise ValueError(f"{where} is not a duel file (format {data.get('format')!r}); "
                              "write one with DuelResult.save")
+        if data.get("version", 1) > 1:
+            raise ValueError(f"{where} is a duel file of version {data['version']}; this "
+                             "sva-gym reads version 1: upgrade sva-gym to read it")
         return cls(data["names"], [DuelDecision(**d) for d in data["decisions"]],
                    [DuelEpisode(**e) for e in data["episodes"]], data.get("settings"))
 
@@ -299,28 +308,47 @@ class DuelResult:
         for r in results[1:]:
             if r.names != names:
                 raise ValueError(f"cannot merge duels of {list(names)} and {list(r.names)}")
-        return cls(names, [d for r in results for d in r.decisions],
-                   [e for r in results for e in r.episodes], results[0].settings)
+            mine = {k: r.settings.get(k) for k in _SAME}
+            first = {k: results[0].settings.get(k) for k in _SAME}
+            if mine != first:
+                raise ValueError(f"cannot merge duels run with different settings: {first} and "
+                                 f"{mine}")
+        episodes = [e for r in results for e in r.episodes]
+        keys = [(e.task, e.seed, e.repeat) for e in episodes]
+        if len(set(keys)) != len(keys):
+            twice = sorted({k for k in keys if keys.count(k) > 1})[:3]
+            raise ValueError(f"the same (task, seed, repeat) episode is in two of the duels, "
+                             f"e.g. {twice}; give each run its own task names to pool them")
+        return cls(names, [d for r in results for d in r.decisions], episodes,
+                   results[0].settings)
 
 
-def _picker(arm: Any) -> Callable[[Any, np.ndarray], int]:
+def _picker(arm: Any, policy: Any) -> Callable[[Any, np.ndarray], int]:
     pick = getattr(arm, "pick", None)
-    if not callable(pick) or not isinstance(getattr(arm, "name", None), str):
-        raise TypeError(f"duel needs arms with a name and pick(obs, candidates) -> index "
-                        f"(sva_gym.evaluate.BestOfNArm), got {type(arm).__name__}")
+    best = getattr(arm, "best", None)
+    if (not callable(pick) or not isinstance(getattr(arm, "name", None), str)
+            or not callable(getattr(best, "propose", None))):
+        raise TypeError(f"duel needs arms with a name, pick(obs, candidates) -> index and a "
+                        f"best-of-N proposer (sva_gym.evaluate.BestOfNArm), got "
+                        f"{type(arm).__name__}")
+    if best.policy is not policy:
+        raise ValueError(f"arm {arm.name!r} proposes from another policy object than the one "
+                         "given to duel(); build both arms on that policy, so that one policy "
+                         "is reseeded for the candidates and the look-ahead")
     return pick
 
 
-def _reseed(policy: Any, seed: int) -> None:
-    if callable(getattr(policy, "seed", None)):
-        policy.seed(int(seed))
+def _seed(*key: int) -> int:
+    """A policy seed for ``key`` (episode stream, decision, rollout): distinct keys give
+    unrelated seeds, also for policies that seed their parts with ``seed + 1``, ``+ 2``."""
+    return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0])
 
 
 def duel(
     make_env: Callable[[], gym.Env] | gym.Env,
     policy: Any,
-    arm_a: Any,
-    arm_b: Any,
+    arm_a: BestOfNArm,
+    arm_b: BestOfNArm,
     seeds: Iterable[int],
     *,
     depth: int = 3,
@@ -340,8 +368,10 @@ def duel(
 
     Args:
         make_env: ``() -> env`` or an env; it must support snapshot/restore.
-        policy: the frozen proposer both arms draw from (reseeded per episode, and for
-            each look-ahead rollout when it has ``seed()``).
+        policy: the frozen proposer both arms were built on (reseeded per episode, for
+            each look-ahead rollout and after each look-ahead, when it has ``seed()``; so a
+            duel's episodes are not those ``evaluate_arms`` plays, and they depend on
+            ``reference``).
         arm_a, arm_b: :class:`~sva_gym.evaluate.BestOfNArm` objects with the same ``n``
             (their own scorers and lambdas).
         seeds: reset seeds.
@@ -352,9 +382,9 @@ def duel(
             policy sampled first (what the base policy would execute), for
             :meth:`DuelResult.gain`; about three times the simulator time of the default,
             which looks ahead only where the picks differ.
-        driver: whose pick the episode executes: ``"alternate"`` (a on the even-numbered
-            seeds of even repeats and the odd-numbered seeds of odd repeats, b on the others,
-            so with two repeats each seed is driven by both), or one arm's name.
+        driver: whose pick the episode executes: ``"alternate"`` (a on the seeds at even
+            positions of ``seeds`` in even repeats and at odd positions in odd repeats, b on
+            the others, so with two repeats each seed is driven by both), or one arm's name.
         success: how an episode counts as a success (as in ``evaluate_arms``).
         task: the task name stored in each record.
         max_decisions, stop_on_success, repeats: as in ``evaluate_arms``.
@@ -363,7 +393,7 @@ def duel(
     """
     from tqdm.auto import tqdm
 
-    pick_a, pick_b = _picker(arm_a), _picker(arm_b)
+    pick_a, pick_b = _picker(arm_a, policy), _picker(arm_b, policy)
     names = (arm_a.name, arm_b.name)
     if names[0] == names[1]:
         raise ValueError(f"the two arms need different names, both are {names[0]!r}")
@@ -374,24 +404,36 @@ def duel(
     if driver not in ("alternate", *names):
         raise ValueError(f"unknown driver {driver!r}; expected 'alternate', {names[0]!r} or "
                          f"{names[1]!r}")
-    for label, v, low in (("depth", depth, 0), ("rollouts", rollouts, 1), ("repeats", repeats, 1)):
-        if not isinstance(v, int | np.integer) or v < low:
+    for label, v, low in (("depth", depth, 0), ("rollouts", rollouts, 1), ("repeats", repeats, 1),
+                          ("max_decisions", 1 if max_decisions is None else max_decisions, 1)):
+        if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < low:
             raise ValueError(f"{label} must be an integer >= {low}, got {v!r}")
+    seeds = list(seeds)
+    bad = [s for s in seeds if not isinstance(s, int | np.integer) or isinstance(s, bool)]
+    if bad:
+        raise ValueError(f"seeds must be integers (e.g. range(0, 8)), got {bad[:3]}")
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("no seeds to duel on")
+    common = callable(getattr(policy, "seed", None))
+    if not common:
+        warnings.warn(f"{type(policy).__name__} has no seed(s): the duel cannot give both picks "
+                      "the same continuation noise, and its differences will be noisier",
+                      stacklevel=2)
     env = make_env if isinstance(make_env, gym.Env) else make_env()
     is_success = success_fn(success)
     action_shape, _ = candidate_layout(env.action_space)
     ndim = len(action_shape)
     settings = {"n": int(n_a), "depth": int(depth), "rollouts": int(rollouts), "gamma": gamma,
-                "driver": driver, "policy_seed": int(policy_seed), "reference": bool(reference)}
+                "driver": driver, "policy_seed": int(policy_seed), "reference": bool(reference),
+                "common_noise": common}
     result = DuelResult(names, settings=settings)
-    runs = [(i, s, r) for r in range(repeats) for i, s in enumerate(seeds)]
-    for i, seed, rep in tqdm(runs, desc=f"{task} duel".strip(), disable=not progress):
-        who = driver if driver != "alternate" else names[(i + rep) % 2]
+    runs = [(pos, s, r) for r in range(repeats) for pos, s in enumerate(seeds)]
+    for pos, seed, rep in tqdm(runs, desc=f"{task} duel".strip(), disable=not progress):
+        who = driver if driver != "alternate" else names[(pos + rep) % 2]
         stream = policy_seed * 1_000_003 + seed + 7_919 * rep
-        _reseed(policy, stream)
+        if common:
+            policy.seed(stream)
         t0 = time.perf_counter()
         obs, _ = env.reset(seed=seed)
         ret, length, t = 0.0, 0, 0
@@ -404,21 +446,22 @@ def duel(
             look: dict[str, float] = {}
             if ia != ib or reference:
                 root = snapshot(env)
-                base = (stream * 10_007 + t) * 1_009
                 done: dict[int, tuple[float, float]] = {}
                 sides = (("a", ia), ("b", ib), ("ref", 0)) if reference else (("a", ia), ("b", ib))
                 for side, i in sides:
                     if i not in done:
                         g_sum = s_sum = 0.0
                         for j in range(rollouts):
-                            _reseed(policy, base + j + 1)
+                            if common:
+                                policy.seed(_seed(stream, t, j + 1))
                             g, _, reached = _rollout_return(env, policy, cands[i], depth, gamma,
                                                             ndim)
                             restore(env, root)
                             g_sum, s_sum = g_sum + g, s_sum + float(reached)
                         done[i] = (g_sum / rollouts, s_sum / rollouts)
                     look[f"value_{side}"], look[f"success_{side}"] = done[i]
-                _reseed(policy, base)
+                if common:
+                    policy.seed(_seed(stream, t, 0))  # the same however many rollouts ran
             result.decisions.append(DuelDecision(task, seed, rep, t, who, ia, ib, **look))
             ex = execute(env, cands[ia if who == names[0] else ib], action_ndim=ndim)
             obs, ret, length = ex.obs, ret + ex.raw_reward, length + ex.steps

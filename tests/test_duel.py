@@ -1,4 +1,6 @@
 import json
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,6 +9,7 @@ from sva_gym.duel import DuelDecision, DuelResult, duel
 from sva_gym.envs import BanditEnv, CorridorEnv
 from sva_gym.evaluate import BestOfNArm, evaluate_arms
 from sva_gym.metrics import paired_difference
+from sva_gym.policies import EpsilonGreedyPolicy
 
 
 class Fixed:
@@ -105,7 +108,7 @@ def test_agreeing_scorers_get_no_lookahead():
     assert all(d.value_a is None for d in res.decisions)
     with pytest.raises(ValueError, match="never disagreed"):
         res.difference()
-    assert "| all | 3 | 1.00 | 0 | 0 | 0 | - | - |" in res.to_markdown()
+    assert "| all | 3 | 1.00 | 0 | 0 | 0 | 0 | - | - |" in res.to_markdown()
 
 
 def test_equivalent_picks_tie_exactly_under_common_noise():
@@ -197,6 +200,8 @@ def test_bad_input_is_refused(tmp_path):
 
 
 def test_run_task_duel_stage_and_report(tmp_path):
+    from dataclasses import replace
+
     from sva_gym.bench import Settings, render_report, run_task
 
     s = Settings(seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, rollout_depth=2,
@@ -209,7 +214,8 @@ def test_run_task_duel_stage_and_report(tmp_path):
     assert [(e.seed, e.repeat) for e in res.episodes] == [(3, 0), (4, 0), (3, 1), (4, 1)]
     assert [e.driver for e in res.episodes] == ["sva", "preference", "preference", "sva"]
     assert res.settings == {"n": 2, "depth": 1, "rollouts": 2, "gamma": 0.99,
-                            "driver": "alternate", "policy_seed": 4, "reference": False}
+                            "driver": "alternate", "policy_seed": 4, "reference": False,
+                            "common_noise": True}
     assert sum(e.decisions for e in res.episodes) == len(res.decisions)
     text = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
                           "tasks": [out]}, tmp_path)
@@ -217,14 +223,16 @@ def test_run_task_duel_stage_and_report(tmp_path):
     assert f"| all | {len(res.decisions)} | {res.agreement():.2f} |" in text
     assert DuelResult.load(tmp_path / "duel.json").decisions == res.decisions
     assert "policy sample" not in text
-    from dataclasses import replace
-
     ref = run_task(CorridorEnv, Fixed(None), replace(s, duel_reference=True), task="corridor",
                    log=lambda m: None)
     text = render_report({"suite": "custom", "profile": "cli", "wall_seconds": 1.0,
                           "tasks": [ref]}, tmp_path)
     assert "compare each scorer's pick with the policy's own first sample" in text
     assert all(d["value_ref"] is not None for d in ref["duel"]["decisions"])
+    for bad, msg in ((dict(duel_repeats=-1), "duel_repeats must be an integer >= 0, got -1"),
+                     (dict(duel_rollouts=0), "duel_rollouts must be an integer >= 1, got 0")):
+        with pytest.raises(ValueError, match=msg):
+            run_task(CorridorEnv, Fixed(None), replace(s, **bad), task="corridor")
     assert "duel" not in run_task(CorridorEnv, Fixed(None), Settings(
         seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, arms=(),
         qmodel={"epochs": 2}), task="corridor", log=lambda m: None)
@@ -240,8 +248,106 @@ def test_cli_eval_duel(tmp_path, capsys):
     res = DuelResult.load(tmp_path / "duel.json")
     assert [e.seed for e in res.episodes] == [3, 4]  # the held-out seeds, once each
     assert (res.settings["depth"], res.settings["rollouts"], res.settings["n"]) == (1, 2, 2)
-    assert main(["eval", *CARTPOLE, *TINY, "--duel-repeats", "-1", "--out", "x"]) == 2
-    assert "--duel-repeats must be >= 0, got -1" in capsys.readouterr().err
-    assert main(["eval", *CARTPOLE, "--q", "q.pt", "--seeds", "0:2", "--duel-repeats", "1"]) == 2
+    bad = str(tmp_path / "bad")
+    assert main(["eval", *CARTPOLE, *TINY, "--duel-repeats", "-1", "--out", bad]) == 2
+    assert "--duel-repeats and --duel-depth must be >= 0, got -1 and 3" in capsys.readouterr().err
+    assert main(["eval", *CARTPOLE, "--q", "q.pt", "--seeds", "0:2", "--duel-repeats", "1",
+                 "--out", bad]) == 2
     assert "leave out --q" in capsys.readouterr().err
-    assert not (tmp_path.parent / "x").exists()
+    assert not Path(bad).exists()  # refused before anything was written
+
+
+def corridor_pair(seed=0):
+    """A reseedable stochastic policy on the corridor and two arms built on it."""
+    pi = EpsilonGreedyPolicy(lambda obs: 1, epsilon=0.5, n_actions=2, seed=seed)
+    return pi, arm(pi, ByValue([0, 1]), "right", n=4), arm(pi, ByValue([1, 0]), "left", n=4)
+
+
+def test_lookahead_leaves_the_episode_untouched_and_runs_are_repeatable():
+    # with a fixed driver, what the episode sees (candidates, picks, decisions) does not
+    # depend on how much look-ahead happens in between; and the same call gives the same
+    # result twice
+    def run(depth, rollouts):
+        pi, right, left = corridor_pair()
+        return duel(lambda: CorridorEnv(length=6, max_steps=25), pi, right, left,
+                    seeds=range(4), depth=depth, rollouts=rollouts, driver="right")
+
+    short, long = run(0, 1), run(5, 3)
+    assert len(short.disagreements()) > 0
+    key = lambda r: [(d.seed, d.decision, d.pick_a, d.pick_b) for d in r.decisions]  # noqa: E731
+    assert key(short) == key(long)
+    assert [e.decisions for e in short.episodes] == [e.decisions for e in long.episodes]
+    again = run(5, 3)
+    assert again.decisions == long.decisions
+    timeless = lambda r: [(e.seed, e.driver, e.success, e.decisions) for e in r.episodes]  # noqa: E731
+    assert timeless(again) == timeless(long)
+
+
+def test_episode_caps():
+    pi, right, left = corridor_pair()
+    capped = duel(lambda: CorridorEnv(length=6, max_steps=25), pi, right, left, seeds=range(3),
+                  depth=1, max_decisions=2)
+    assert [e.decisions for e in capped.episodes] == [2, 2, 2]
+    assert sorted({d.decision for d in capped.decisions}) == [0, 1]
+
+
+def test_arms_must_share_the_policy_and_merges_must_match(tmp_path):
+    pi, right, _ = corridor_pair()
+    other, _, left = corridor_pair(seed=1)
+    with pytest.raises(ValueError, match="proposes from another policy object"):
+        duel(lambda: CorridorEnv(), pi, right, left, seeds=[0])
+    pi, right, left = corridor_pair()
+    one = duel(lambda: CorridorEnv(), pi, right, left, seeds=[0], depth=1, task="t")
+    two = duel(lambda: CorridorEnv(), pi, right, left, seeds=[0], depth=2, task="u")
+    with pytest.raises(ValueError, match="different settings"):
+        DuelResult.merge([one, two])
+    with pytest.raises(ValueError, match=r"same \(task, seed, repeat\) episode"):
+        DuelResult.merge([one, one])
+    with pytest.raises(ValueError, match="repeats must be an integer >= 1"):
+        duel(lambda: CorridorEnv(), pi, right, left, seeds=[0], repeats=0)
+    with pytest.raises(ValueError, match="seeds must be integers"):
+        duel(lambda: CorridorEnv(), pi, right, left, seeds=["0:3"])
+    with pytest.raises(ValueError, match="max_decisions must be an integer >= 1"):
+        duel(lambda: CorridorEnv(), pi, right, left, seeds=[0], max_decisions=0)
+
+
+def test_a_policy_without_seed_is_warned_about():
+    pi = Fixed([0, 1, 2])
+    pi.seed = None  # no seed(): no common noise
+    good, bad = arm(pi, ByValue([0, 1, 2]), "good"), arm(pi, ByValue([2, 1, 0]), "bad")
+    with pytest.warns(UserWarning, match="has no seed"):
+        res = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), pi, good, bad, seeds=[0], depth=0)
+    assert res.settings["common_noise"] is False
+    seeded = Fixed([0, 1, 2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a policy with seed() gets no warning
+        res = duel(lambda: BanditEnv([0.0, 0.5, 1.0]), seeded,
+                   arm(seeded, ByValue([0, 1, 2]), "good"), arm(seeded, ByValue([2, 1, 0]), "bad"),
+                   seeds=[0], depth=0)
+    assert res.settings["common_noise"] is True
+
+
+def test_duel_stage_changes_no_other_number():
+    from sva_gym.bench import Settings, run_task
+
+    s = Settings(seeds=(0, 1, 2, 3, 4), val_seeds=(10, 11), num_candidates=2, num_simulations=6,
+                 rollout_depth=2, arms=("sva", "preference", "base"), n=2, scale_ns=(1, 2),
+                 lambda_u_grid=(0.0, 0.5), lambda_p_grid=(0.0,), calib_seeds=1,
+                 calib_decisions=3, qmodel={"epochs": 2})
+    from dataclasses import replace
+
+    plain = run_task(CorridorEnv, Fixed(None), s, task="c", log=lambda m: None)
+    duelled = run_task(CorridorEnv, Fixed(None), replace(s, duel_repeats=2, duel_reference=True),
+                       task="c", log=lambda m: None)
+    assert "duel" in duelled and "duel" not in plain
+
+
+    def untimed(x):  # every number but the timings
+        if isinstance(x, dict):
+            return {k: untimed(v) for k, v in x.items() if not k.endswith("seconds")}
+        return [untimed(v) for v in x] if isinstance(x, list) else x
+
+    for key in ("episodes", "scale", "lambda_sweep", "lambda_used", "calibration", "search"):
+        same = json.dumps(untimed(plain[key]), sort_keys=True)  # NaN == NaN in JSON text
+        assert same == json.dumps(untimed(duelled[key]), sort_keys=True), key
+    assert len(plain["episodes"]) == 6 and plain["calibration"]["samples"] > 0
