@@ -262,7 +262,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.q is None:
         _run_pipeline(args, _pipeline_settings(args, arms=arms, duel_repeats=args.duel_repeats,
                                                duel_depth=args.duel_depth,
-                                               duel_rollouts=args.duel_rollouts))
+                                               duel_rollouts=args.duel_rollouts,
+                                               duel_reference=args.duel_reference))
         return 0
     if args.duel_repeats:
         raise ValueError("--duel-repeats needs the preference scorer fitted on the searched "
@@ -488,6 +489,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="policy decisions each disagreeing pick is rolled out for")
     e.add_argument("--duel-rollouts", type=positive_int, default=4,
                    help="look-ahead rollouts per disagreeing pick")
+    e.add_argument("--duel-reference", action="store_true",
+                   help="look ahead at every decision, also from the policy's own first "
+                        "sample, to report each scorer's gain over it (about 3x the duel's "
+                        "simulator time)")
     e.set_defaults(fn=_cmd_eval)
 
     sc = sub.add_parser("scale", help="success and latency against N (SVA, optionally the "

@@ -243,11 +243,13 @@ def test_cli_eval_duel(tmp_path, capsys):
     from tests.test_evaluate import CARTPOLE, TINY
 
     assert main(["eval", *CARTPOLE, *TINY, "--arms", "base", "--duel-repeats", "1",
-                 "--duel-depth", "1", "--duel-rollouts", "2", "--out", str(tmp_path)]) == 0
+                 "--duel-depth", "1", "--duel-rollouts", "2", "--duel-reference",
+                 "--out", str(tmp_path)]) == 0
     assert "### Head to head: SVA against the preference scorer" in capsys.readouterr().out
     res = DuelResult.load(tmp_path / "duel.json")
     assert [e.seed for e in res.episodes] == [3, 4]  # the held-out seeds, once each
     assert (res.settings["depth"], res.settings["rollouts"], res.settings["n"]) == (1, 2, 2)
+    assert res.settings["reference"] and all(d.value_ref is not None for d in res.decisions)
     bad = str(tmp_path / "bad")
     assert main(["eval", *CARTPOLE, *TINY, "--duel-repeats", "-1", "--out", bad]) == 2
     assert "--duel-repeats and --duel-depth must be >= 0, got -1 and 3" in capsys.readouterr().err
