@@ -116,6 +116,24 @@ class DuelEpisode:
     seconds: float
 
 
+def _check_metric(metric: str, resample: str = "episode") -> None:
+    if metric not in _METRICS:
+        raise ValueError(f"unknown metric {metric!r}; expected 'value' or 'success'")
+    if resample not in ("episode", "task", "decision"):
+        raise ValueError(f"unknown resample {resample!r}; expected 'episode', 'task' or "
+                         "'decision'")
+
+
+def _paired(rows: list[DuelDecision], field_a: str, field_b: str, resample: str, reps: int,
+            seed: int) -> tuple[float, float, float]:
+    """``field_a - field_b`` over ``rows`` with rows grouped by episode, task or not at all."""
+    groups = ([d.episode for d in rows] if resample == "episode"
+              else [d.task for d in rows] if resample == "task" else None)
+    return paired_difference([getattr(d, field_a) for d in rows],
+                             [getattr(d, field_b) for d in rows], reps=reps, seed=seed,
+                             groups=groups)
+
+
 class DuelResult:
     """Every decision and episode of one or more :func:`duel` runs, and their summaries."""
 
@@ -163,20 +181,12 @@ class DuelResult:
         between fits) or ``"decision"`` (each disagreement on its own, which treats the
         decisions of an episode as independent and is narrower than it should be).
         """
-        if metric not in _METRICS:
-            raise ValueError(f"unknown metric {metric!r}; expected 'value' or 'success'")
-        if resample not in ("episode", "task", "decision"):
-            raise ValueError(f"unknown resample {resample!r}; expected 'episode', 'task' or "
-                             "'decision'")
+        _check_metric(metric, resample)
         dis = self.disagreements()
         if not dis:
             raise ValueError(f"{self.names[0]} and {self.names[1]} never disagreed: there is "
                              "no difference to measure (run more episodes, or larger N)")
-        a = [getattr(d, f"{metric}_a") for d in dis]
-        b = [getattr(d, f"{metric}_b") for d in dis]
-        groups = ([d.episode for d in dis] if resample == "episode"
-                  else [d.task for d in dis] if resample == "task" else None)
-        return paired_difference(a, b, reps=reps, seed=seed, groups=groups)
+        return _paired(dis, f"{metric}_a", f"{metric}_b", resample, reps, seed)
 
     def gain(self, name: str, metric: str = "value", *, resample: str = "episode",
              reps: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
@@ -185,26 +195,17 @@ class DuelResult:
         among N buys per decision, on the scale the disagreements are measured in."""
         if name not in self.names:
             raise ValueError(f"unknown scorer {name!r}; this duel has {list(self.names)}")
-        if metric not in _METRICS:
-            raise ValueError(f"unknown metric {metric!r}; expected 'value' or 'success'")
-        if resample not in ("episode", "task", "decision"):
-            raise ValueError(f"unknown resample {resample!r}; expected 'episode', 'task' or "
-                             "'decision'")
+        _check_metric(metric, resample)
         rows = [d for d in self.decisions if d.value_ref is not None]
         if not rows:
             raise ValueError("this duel has no reference look-aheads: run duel(..., "
                              "reference=True)")
         side = "a" if name == self.names[0] else "b"
-        a = [getattr(d, f"{metric}_{side}") for d in rows]
-        b = [getattr(d, f"{metric}_ref") for d in rows]
-        groups = ([d.episode for d in rows] if resample == "episode"
-                  else [d.task for d in rows] if resample == "task" else None)
-        return paired_difference(a, b, reps=reps, seed=seed, groups=groups)
+        return _paired(rows, f"{metric}_{side}", f"{metric}_ref", resample, reps, seed)
 
     def wins(self, metric: str = "value") -> dict[str, int]:
         """Disagreements won by each scorer's pick, and ties, by ``metric``."""
-        if metric not in _METRICS:
-            raise ValueError(f"unknown metric {metric!r}; expected 'value' or 'success'")
+        _check_metric(metric)
         out = {self.names[0]: 0, self.names[1]: 0, "tie": 0}
         for d in self.disagreements():
             a, b = getattr(d, f"{metric}_a"), getattr(d, f"{metric}_b")
