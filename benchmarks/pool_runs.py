@@ -9,18 +9,24 @@ intervals (``EvalResults.paired``): one resamples episodes, the other whole (run
 cells. Each cell has its own search and fitted models, so the second interval also counts
 how much a new search and fit move the difference; the first holds them fixed. An arm
 missing from some runs is compared on the episodes it has (the ``pairs`` column).
+
+Runs that also have a ``duel.json`` (the head-to-head of SVA and the preference scorer,
+``Settings.duel_repeats``) are pooled too: agreement, SVA minus preference on their
+disagreements, and, where every such run has the reference, each scorer's gain over the
+policy's own sample, with the same two kinds of interval.
 """
 import sys
 from dataclasses import replace
 from pathlib import Path
 
+from sva_gym.duel import DuelResult
 from sva_gym.evaluate import EvalResults
 
 
 def main(dirs: list[str]) -> None:
     if not dirs:
         sys.exit(__doc__)
-    pooled, seen = EvalResults(), set()
+    pooled, seen, duels = EvalResults(), set(), []
     for d in dirs:
         path = Path(d) / "arms.json"
         if not path.exists():
@@ -32,6 +38,12 @@ def main(dirs: list[str]) -> None:
         if "sva" not in run.arms:
             sys.exit(f"{path} has no 'sva' arm (arms: {run.arms}): nothing to compare against")
         pooled = pooled + EvalResults(replace(r, task=f"{d}/{r.task}") for r in run.records)
+        if (Path(d) / "duel.json").exists():
+            duel = DuelResult.load(Path(d) / "duel.json")
+            duels.append(DuelResult(duel.names, [replace(x, task=f"{d}/{x.task}")
+                                                 for x in duel.decisions],
+                                    [replace(x, task=f"{d}/{x.task}") for x in duel.episodes],
+                                    duel.settings))
     print(f"{len(dirs)} runs, {len(pooled.select('sva'))} SVA episodes\n")
     print("| arm | success | episodes | sva minus it | 95% paired CI | 95% CI, (run, task) "
           "resampled | pairs | only sva | only it |")
@@ -45,6 +57,28 @@ def main(dirs: list[str]) -> None:
         c = pooled.paired("sva", arm, resample="task")
         print(f"| {arm} | {rate:.3f} | {n} | {d['diff']:+.3f} | [{d['low']:+.3f}, {d['high']:+.3f}] "
               f"| [{c['low']:+.3f}, {c['high']:+.3f}] | {d['pairs']} | {d['wins']} | {d['losses']} |")
+    if duels:
+        print_duels(DuelResult.merge(duels), len(duels))
+
+
+def print_duels(duel: DuelResult, runs: int) -> None:
+    a, b = duel.names
+
+    def both(get):
+        e, c = get("episode"), get("task")
+        return f"{e[0]:+.3f} | [{e[1]:+.3f}, {e[2]:+.3f}] | [{c[1]:+.3f}, {c[2]:+.3f}]"
+
+    print(f"\nDuel, {runs} runs with duel.json: {len(duel.decisions)} decisions, agreement "
+          f"{duel.agreement():.3f}, {len(duel.disagreements())} disagreements\n")
+    print("| look-ahead return | mean | 95% CI, episodes resampled | (run, task) resampled |")
+    print("|---|---:|---|---|")
+    if duel.disagreements():
+        print(f"| {a} - {b}, disagreements | " + both(
+            lambda r: duel.difference(resample=r)) + " |")
+    if all(x.value_ref is not None for x in duel.decisions):
+        for name in duel.names:
+            print(f"| {name} - policy sample, every decision | " + both(
+                lambda r, name=name: duel.gain(name, resample=r)) + " |")
 
 
 if __name__ == "__main__":

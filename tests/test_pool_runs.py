@@ -44,3 +44,31 @@ def test_pool_runs_refuses_bad_folders(tmp_path):
     b = _run(tmp_path, "b", {"base": [0]})
     with pytest.raises(SystemExit, match="has no 'sva' arm"):
         main([b])
+
+
+def test_pool_runs_pools_the_duels(tmp_path, capsys):
+    from sva_gym.duel import DuelDecision, DuelEpisode, DuelResult
+
+    main = runpy.run_path(str(SCRIPT))["main"]
+    dirs = []
+    for name, diffs in (("a", [1.0, 1.0]), ("b", [3.0])):  # SVA's pick minus the other's
+        d = _run(tmp_path, name, {"sva": [1], "base": [0]})
+        decisions = [DuelDecision("t", 0, 0, k, "sva", 1, 0, value_a=x, value_b=0.0,
+                                  success_a=0.0, success_b=0.0, value_ref=0.0, success_ref=0.0)
+                     for k, x in enumerate(diffs)]
+        decisions.append(DuelDecision("t", 0, 0, len(diffs), "sva", 2, 2, value_a=2.0,
+                                      value_b=2.0, success_a=0.0, success_b=0.0, value_ref=1.0,
+                                      success_ref=0.0))
+        DuelResult(("sva", "preference"), decisions,
+                   [DuelEpisode("t", 0, 0, "sva", True, len(decisions), 0.0)],
+                   {"n": 8, "depth": 3, "rollouts": 4, "gamma": 0.99, "reference": True,
+                    "driver": "alternate"}).save(Path(d) / "duel.json")
+        dirs.append(d)
+    main(dirs)
+    out = capsys.readouterr().out
+    # both runs share task "t" and seed 0: pooled apart, 5 decisions, 3 disagreements
+    assert "Duel, 2 runs with duel.json: 5 decisions, agreement 0.400, 3 disagreements" in out
+    # disagreements 1, 1 (run a) and 3 (run b): mean 5/3; whole runs resampled: 1 or 3 or 5/3
+    assert "| sva - preference, disagreements | +1.667 | [+1.000, +3.000] | [+1.000, +3.000] |" in out
+    # every decision against the reference: 1, 1, 1 (a) and 3, 1 (b) -> mean 7/5
+    assert "| sva - policy sample, every decision | +1.400 |" in out
