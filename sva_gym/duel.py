@@ -57,8 +57,9 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
+from sva_gym.evaluate import _run
 from sva_gym.metrics import paired_difference
-from sva_gym.rollout import Episode, candidate_layout, execute, success_fn
+from sva_gym.rollout import SuccessFn, candidate_layout, success_fn
 from sva_gym.rollout_returns import _rollout_return
 from sva_gym.snapshot import restore, snapshot
 
@@ -345,6 +346,62 @@ def _seed(*key: int) -> int:
     return int(np.random.SeedSequence([int(k) for k in key]).generate_state(1)[0])
 
 
+class _Judge:
+    """The arm one duel episode runs (through ``evaluate``'s episode loop): each decision it
+    proposes once, lets both arms pick, looks ahead where needed, records the decision and
+    returns the driver's pick."""
+
+    name = "duel"
+
+    def __init__(self, arm_a: Any, pick_a: Callable[[Any, np.ndarray], int],
+                 pick_b: Callable[[Any, np.ndarray], int], policy: Any,
+                 decisions: list[DuelDecision], *, depth: int, rollouts: int, gamma: float,
+                 reference: bool, common: bool):
+        self.propose, self.pick_a, self.pick_b, self.policy = arm_a.best.propose, pick_a, \
+            pick_b, policy
+        self.decisions, self.depth, self.rollouts, self.gamma = decisions, depth, rollouts, gamma
+        self.reference, self.common = reference, common
+        self.env: gym.Env | None = None
+
+    def bind(self, env: gym.Env) -> None:
+        self.env, self.ndim = env, len(candidate_layout(env.action_space)[0])
+
+    def start(self, task: str, seed: int, repeat: int, driver: str, stream: int, *,
+              drive_a: bool) -> None:
+        self.head, self.who, self.stream, self.t = (task, seed, repeat), driver, stream, 0
+        self.drive_a = drive_a
+
+    def _look(self, cand: np.ndarray, root: Any) -> tuple[float, float]:
+        """Mean discounted return and success share of ``rollouts`` look-aheads from ``root``."""
+        g_sum = s_sum = 0.0
+        for j in range(self.rollouts):
+            if self.common:
+                self.policy.seed(_seed(self.stream, self.t, j + 1))
+            g, _, reached = _rollout_return(self.env, self.policy, cand, self.depth, self.gamma,
+                                            self.ndim)
+            restore(self.env, root)
+            g_sum, s_sum = g_sum + g, s_sum + float(reached)
+        return g_sum / self.rollouts, s_sum / self.rollouts
+
+    def choose(self, obs: Any) -> np.ndarray:
+        cands = self.propose(obs)
+        ia, ib = int(self.pick_a(obs, cands)), int(self.pick_b(obs, cands))
+        look: dict[str, float] = {}
+        if ia != ib or self.reference:
+            root = snapshot(self.env)
+            done: dict[int, tuple[float, float]] = {}
+            sides = [("a", ia), ("b", ib)] + ([("ref", 0)] if self.reference else [])
+            for side, i in sides:
+                if i not in done:
+                    done[i] = self._look(cands[i], root)
+                look[f"value_{side}"], look[f"success_{side}"] = done[i]
+            if self.common:
+                self.policy.seed(_seed(self.stream, self.t, 0))  # however many rollouts ran
+        self.decisions.append(DuelDecision(*self.head, self.t, self.who, ia, ib, **look))
+        self.t += 1
+        return cands[ia if self.drive_a else ib]
+
+
 def duel(
     make_env: Callable[[], gym.Env] | gym.Env,
     policy: Any,
@@ -357,7 +414,7 @@ def duel(
     gamma: float = 0.99,
     reference: bool = False,
     driver: str = "alternate",
-    success: str | Callable[[Episode], bool] = "info",
+    success: str | SuccessFn = "info",
     task: str = "",
     max_decisions: int | None = None,
     stop_on_success: bool = False,
@@ -423,53 +480,21 @@ def duel(
                       stacklevel=2)
     env = make_env if isinstance(make_env, gym.Env) else make_env()
     is_success = success_fn(success)
-    action_shape, _ = candidate_layout(env.action_space)
-    ndim = len(action_shape)
     settings = {"n": int(n_a), "depth": int(depth), "rollouts": int(rollouts), "gamma": gamma,
                 "driver": driver, "policy_seed": int(policy_seed), "reference": bool(reference),
                 "common_noise": common}
     result = DuelResult(names, settings=settings)
+    judge = _Judge(arm_a, pick_a, pick_b, policy, result.decisions, depth=int(depth),
+                   rollouts=int(rollouts), gamma=gamma, reference=bool(reference), common=common)
     runs = [(pos, s, r) for r in range(repeats) for pos, s in enumerate(seeds)]
     for pos, seed, rep in tqdm(runs, desc=f"{task} duel".strip(), disable=not progress):
         who = driver if driver != "alternate" else names[(pos + rep) % 2]
         stream = policy_seed * 1_000_003 + seed + 7_919 * rep
         if common:
             policy.seed(stream)
+        judge.start(task, seed, rep, who, stream, drive_a=who == names[0])
         t0 = time.perf_counter()
-        obs, _ = env.reset(seed=seed)
-        ret, length, t = 0.0, 0, 0
-        ok = terminated = truncated = False
-        while not (terminated or truncated):
-            if (max_decisions is not None and t >= max_decisions) or (stop_on_success and ok):
-                break
-            cands = arm_a.best.propose(obs)
-            ia, ib = int(pick_a(obs, cands)), int(pick_b(obs, cands))
-            look: dict[str, float] = {}
-            if ia != ib or reference:
-                root = snapshot(env)
-                done: dict[int, tuple[float, float]] = {}
-                sides = (("a", ia), ("b", ib), ("ref", 0)) if reference else (("a", ia), ("b", ib))
-                for side, i in sides:
-                    if i not in done:
-                        g_sum = s_sum = 0.0
-                        for j in range(rollouts):
-                            if common:
-                                policy.seed(_seed(stream, t, j + 1))
-                            g, _, reached = _rollout_return(env, policy, cands[i], depth, gamma,
-                                                            ndim)
-                            restore(env, root)
-                            g_sum, s_sum = g_sum + g, s_sum + float(reached)
-                        done[i] = (g_sum / rollouts, s_sum / rollouts)
-                    look[f"value_{side}"], look[f"success_{side}"] = done[i]
-                if common:
-                    policy.seed(_seed(stream, t, 0))  # the same however many rollouts ran
-            result.decisions.append(DuelDecision(task, seed, rep, t, who, ia, ib, **look))
-            ex = execute(env, cands[ia if who == names[0] else ib], action_ndim=ndim)
-            obs, ret, length = ex.obs, ret + ex.raw_reward, length + ex.steps
-            ok = ok or ex.success
-            terminated, truncated = ex.terminated, ex.truncated
-            t += 1
-        ep = Episode(seed, False, ret, length, t, terminated, truncated, {"info_success": ok})
-        result.episodes.append(DuelEpisode(task, seed, rep, who, bool(is_success(ep)), t,
+        rec = _run(env, judge, seed, task, is_success, max_decisions, stop_on_success, rep)
+        result.episodes.append(DuelEpisode(task, seed, rep, who, rec.success, rec.decisions,
                                            round(time.perf_counter() - t0, 3)))
     return result
