@@ -474,7 +474,7 @@ PROFILES: dict[str, Settings] = {
     # validation rounds: +0.09 [+0.04, +0.13] over quick-v8's Q at N = 32, +0.00 at N = 8;
     # the members' spread catches push's and pick-place's tails at lambda_u 3; BENCHMARKS.md)
     # (+ the head-to-head duel of SVA and the preference scorer on the held-out seeds, a
-    # diagnostic after every other stage that changes none of their numbers)
+    # diagnostic after the arms and the scaling sweep that changes no other stage's numbers)
     "quick": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
                      lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True),
     "quick-v8": _QUICK_V8,

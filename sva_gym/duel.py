@@ -359,6 +359,7 @@ class _Judge:
                  reference: bool, common: bool):
         self.propose, self.pick_a, self.pick_b, self.policy = arm_a.best.propose, pick_a, \
             pick_b, policy
+        self.name_a = arm_a.name
         self.decisions, self.depth, self.rollouts, self.gamma = decisions, depth, rollouts, gamma
         self.reference, self.common = reference, common
         self.env: gym.Env | None = None
@@ -366,10 +367,8 @@ class _Judge:
     def bind(self, env: gym.Env) -> None:
         self.env, self.ndim = env, len(candidate_layout(env.action_space)[0])
 
-    def start(self, task: str, seed: int, repeat: int, driver: str, stream: int, *,
-              drive_a: bool) -> None:
+    def start(self, task: str, seed: int, repeat: int, driver: str, stream: int) -> None:
         self.head, self.who, self.stream, self.t = (task, seed, repeat), driver, stream, 0
-        self.drive_a = drive_a
 
     def _look(self, cand: np.ndarray, root: Any) -> tuple[float, float]:
         """Mean discounted return and success share of ``rollouts`` look-aheads from ``root``."""
@@ -399,7 +398,7 @@ class _Judge:
                 self.policy.seed(_seed(self.stream, self.t, 0))  # however many rollouts ran
         self.decisions.append(DuelDecision(*self.head, self.t, self.who, ia, ib, **look))
         self.t += 1
-        return cands[ia if self.drive_a else ib]
+        return cands[ia if self.who == self.name_a else ib]
 
 
 def duel(
@@ -492,7 +491,7 @@ def duel(
         stream = policy_seed * 1_000_003 + seed + 7_919 * rep
         if common:
             policy.seed(stream)
-        judge.start(task, seed, rep, who, stream, drive_a=who == names[0])
+        judge.start(task, seed, rep, who, stream)
         t0 = time.perf_counter()
         rec = _run(env, judge, seed, task, is_success, max_decisions, stop_on_success, rep)
         result.episodes.append(DuelEpisode(task, seed, rep, who, rec.success, rec.decisions,
