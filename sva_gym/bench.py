@@ -49,9 +49,12 @@ __all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas
            "run_task", "search_dataset", "split_seeds"]
 
 # "preference": the preference scorer on pairs from every search node (the samples SVA's Q is
-# trained on); "preference-root": on pairs from the search roots only, as the SVA paper's
-# RoboTwin preference baseline
-ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root", "oracle")
+# trained on), ordered by their MCTS Q-values; "preference-root": on pairs from the search
+# roots only, as the SVA paper's RoboTwin preference baseline; "preference-distance": every
+# node's candidates ordered by closeness to the node's best-searched candidate, RoboMonkey's
+# synthetic single-step labels (PreferenceScorer(labels="distance"))
+ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root",
+        "preference-distance", "oracle")
 
 LAMBDA_RULES = ("best", "paired")  # Settings.lambda_select, choose_lambdas(rule=)
 SCALE_SCORERS = ("sva", "preference")  # Settings.scale_scorers: who the scaling sweep runs
@@ -309,11 +312,13 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         stage("no_mcts_data_and_fit", t0)
     scaled_preference = (bool(s.scale_ns) and "preference" in s.scale_scorers) or \
         s.duel_repeats > 0
-    for arm, root_only in (("preference", False), ("preference-root", True)):
+    for arm, root_only, labels in (("preference", False, "value"),
+                                   ("preference-root", True, "value"),
+                                   ("preference-distance", False, "distance")):
         if arm in s.arms or (arm == "preference" and scaled_preference):
             t0 = time.perf_counter()
             models[arm] = PreferenceScorer(seed=getattr(q, "q", q).config.seed,
-                                           root_only=root_only).fit(ds)
+                                           root_only=root_only, labels=labels).fit(ds)
             key = arm.replace("-", "_")
             out[key] = {"pairs": models[arm].num_pairs}
             stage(f"fit_{key}", t0)
@@ -338,6 +343,9 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
                                          lambda_p=0.0, name="preference"),
         "preference-root": lambda: BestOfNArm(policy, models["preference-root"], n=s.n,
                                               lambda_u=0.0, lambda_p=0.0, name="preference-root"),
+        "preference-distance": lambda: BestOfNArm(policy, models["preference-distance"], n=s.n,
+                                                  lambda_u=0.0, lambda_p=0.0,
+                                                  name="preference-distance"),
         "oracle": lambda: OracleArm(policy, n=s.n, depth=s.oracle_depth, gamma=s.gamma),
     }
     out["episodes"] = []

@@ -339,7 +339,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-_ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root", "oracle")  # bench.ARMS
+_ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root",
+         "preference-distance", "oracle")  # bench.ARMS
 
 
 def _parse_split(text: str) -> tuple[int, int]:

@@ -2,8 +2,13 @@
 
 RoboMonkey reranks a policy's candidates with a reward model trained on
 preference pairs. Here the pairs come from the *same* searched data SVA uses:
-two candidates of the same search node, ordered by their MCTS Q-values. The
-scorer ``s(obs, action)`` is trained with the Bradley-Terry loss
+two candidates of the same search node, ordered by their MCTS Q-values
+(``labels="value"``, the default), or, as RoboMonkey's synthetic labels do, by
+their closeness (RMSE) to a reference action (``labels="distance"``; the
+reference is the candidate the search valued highest at that node, where
+RoboMonkey takes a demonstration's action). The first is consequence-aware like
+SVA's Q; the second is a single-step preference: it learns which actions look
+like the good one. The scorer ``s(obs, action)`` is trained with the Bradley-Terry loss
 ``-log sigmoid(s(winner) - s(loser))``, so it learns a ranking, not values.
 It has the ``predict(obs, candidates) -> (score, zeros)`` interface of a
 Q-model, so it plugs into :class:`~sva_gym.act.BestOfNPolicy` with the same
@@ -31,22 +36,39 @@ from sva_gym.dataset import DatasetInfo, ValueDataset
 from sva_gym.errors import DatasetError, require_package
 from sva_gym.targets import state_groups
 
-__all__ = ["PreferenceScorer", "pairwise_loss", "preference_pairs"]
+__all__ = ["LABELS", "PreferenceScorer", "pairwise_loss", "preference_pairs"]
 
 
 def _torch():
     return require_package("torch", extra="dev", package="torch==2.13.0")
 
 
+LABELS = ("value", "distance")  # preference_pairs(labels=), PreferenceScorer(labels=)
+
+
+def _closeness(dataset: ValueDataset, idx: list[int], targets: np.ndarray) -> np.ndarray:
+    """Minus each candidate's RMSE to the state's highest-target candidate (discrete: mismatch rate)."""
+    acts = np.stack([np.asarray(dataset[i].action, np.float64).reshape(-1) for i in idx])
+    ref = acts[int(np.argmax(targets[idx]))]
+    if dataset.info.discrete_n:
+        return -(acts != ref).mean(axis=1)
+    return -np.sqrt(((acts - ref) ** 2).mean(axis=1))
+
+
 def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_per_state: int = 64,
-                     seed: int = 0, root_only: bool = False) -> np.ndarray:
-    """``[P, 2]`` (winner, loser) sample indices: candidates of one state ordered by target.
+                     seed: int = 0, root_only: bool = False,
+                     labels: str = "value") -> np.ndarray:
+    """``[P, 2]`` (winner, loser) sample indices: candidates of one state, ordered.
 
     Samples belong to the same state when they share episode, step, depth and
-    observation (every edge of one search node does). Pairs whose targets differ
-    by ``min_gap`` or less are dropped; at most ``max_pairs_per_state`` random
-    pairs are kept per state. With ``root_only`` only the search roots (depth 0,
-    the states where the policy had to decide) give pairs.
+    observation (every edge of one search node does). With ``labels="value"``
+    the candidates are ordered by their targets (MCTS Q-values); with
+    ``labels="distance"`` by their closeness (RMSE over the chunk) to the
+    state's highest-target candidate, which wins against all the others.
+    Pairs whose labels differ by ``min_gap`` or less are dropped; at most
+    ``max_pairs_per_state`` random pairs are kept per state. With ``root_only``
+    only the search roots (depth 0, the states where the policy had to decide)
+    give pairs.
 
     >>> from sva_gym import Sample
     >>> ds = ValueDataset(Sample(obs=np.zeros(1), action=np.array([float(a)]), target=t)
@@ -54,19 +76,24 @@ def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_p
     >>> preference_pairs(ds).tolist()
     [[1, 0], [2, 0], [1, 2]]
     """
+    if labels not in LABELS:
+        raise ValueError(f"labels must be one of {LABELS}, got {labels!r}")
     rng = np.random.default_rng(seed)
     targets = dataset.targets() if len(dataset) else np.zeros(0)
     out = []
     for idx in state_groups(dataset):
         if root_only and dataset[idx[0]].depth != 0:
             continue
+        if len(idx) < 2:
+            continue
+        label = targets[idx] if labels == "value" else _closeness(dataset, idx, targets)
         pairs = []
         for a in range(len(idx)):
             for b in range(a + 1, len(idx)):
-                i, j = idx[a], idx[b]
-                if abs(targets[i] - targets[j]) <= min_gap:
+                if abs(label[a] - label[b]) <= min_gap:
                     continue
-                pairs.append((i, j) if targets[i] > targets[j] else (j, i))
+                i, j = idx[a], idx[b]
+                pairs.append((i, j) if label[a] > label[b] else (j, i))
         if len(pairs) > max_pairs_per_state:
             pairs = [pairs[k] for k in rng.choice(len(pairs), max_pairs_per_state, replace=False)]
         out.extend(pairs)
@@ -88,21 +115,29 @@ class PreferenceScorer:
         epochs: passes over the pairs.
         lr: AdamW learning rate.
         batch_size: pairs per step.
-        min_gap: drop pairs whose Q-values differ by at most this.
+        min_gap: drop pairs whose labels (Q-values, or RMSE with ``labels="distance"``) differ
+            by at most this.
         max_pairs_per_state: cap on pairs from one search node.
         root_only: take pairs only from the search roots (the decision states), as the
             RoboTwin preference baseline of the SVA paper does; by default every search node
             gives pairs (the same samples SVA's Q-model is trained on).
+        labels: ``"value"`` (order a state's candidates by their MCTS Q-values) or
+            ``"distance"`` (by closeness to the state's best-searched candidate, RoboMonkey's
+            synthetic single-step labels); see :func:`preference_pairs`.
         seed: torch and sampling seed.
         num_threads: torch CPU threads.
     """
 
     def __init__(self, *, hidden: int = 128, layers: int = 2, epochs: int = 20, lr: float = 1e-3,
                  batch_size: int = 256, min_gap: float = 0.0, max_pairs_per_state: int = 64,
-                 root_only: bool = False, seed: int = 0, num_threads: int = 1):
+                 root_only: bool = False, labels: str = "value", seed: int = 0,
+                 num_threads: int = 1):
         if epochs < 1 or hidden < 1 or layers < 1:
             raise ValueError(f"epochs, hidden and layers must be >= 1, got {epochs}, {hidden}, "
                              f"{layers}")
+        if labels not in LABELS:
+            raise ValueError(f"labels must be one of {LABELS}, got {labels!r}")
+        self.labels = labels
         self.hidden, self.layers, self.epochs, self.lr = hidden, layers, epochs, lr
         self.batch_size, self.min_gap, self.max_pairs_per_state = batch_size, min_gap, \
             max_pairs_per_state
@@ -116,7 +151,8 @@ class PreferenceScorer:
     def __repr__(self) -> str:
         state = f"{self.num_pairs} pairs" if self.net is not None else "not fitted"
         root = ", root_only=True" if self.root_only else ""
-        return f"PreferenceScorer(hidden={self.hidden}, layers={self.layers}{root}, {state})"
+        lab = f", labels={self.labels!r}" if self.labels != "value" else ""
+        return f"PreferenceScorer(hidden={self.hidden}, layers={self.layers}{root}{lab}, {state})"
 
     def _features(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         n = len(actions)
@@ -133,12 +169,13 @@ class PreferenceScorer:
         torch = _torch()
         pairs = preference_pairs(dataset, min_gap=self.min_gap,
                                  max_pairs_per_state=self.max_pairs_per_state, seed=self.seed,
-                                 root_only=self.root_only)
+                                 root_only=self.root_only, labels=self.labels)
         if len(pairs) == 0:
             where = "root state (depth 0)" if self.root_only else "state"
             raise DatasetError(
                 f"no preference pairs: the dataset needs at least two candidates with different "
-                f"targets in the same {where} (collect it with SearchWrapper)"
+                f"{'targets' if self.labels == 'value' else 'actions'} in the same {where} "
+                f"(collect it with SearchWrapper)"
             )
         self.info, self.num_pairs = dataset.info, len(pairs)
         obs, act = dataset.obs_array(), dataset.action_array()
@@ -204,10 +241,10 @@ class PreferenceScorer:
             raise RuntimeError("this PreferenceScorer is not fitted; call fit(dataset)")
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"format": "sva-gym/preference", "version": 2, "info": self.info.to_json(),
+        torch.save({"format": "sva-gym/preference", "version": 3, "info": self.info.to_json(),
                     "settings": {k: getattr(self, k) for k in (
                         "hidden", "layers", "epochs", "lr", "batch_size", "min_gap",
-                        "max_pairs_per_state", "root_only", "seed", "num_threads")},
+                        "max_pairs_per_state", "root_only", "labels", "seed", "num_threads")},
                     "norm": {k: v.tolist() for k, v in self.norm.items()},
                     "state_dict": self.net.state_dict(), "num_pairs": self.num_pairs}, path)
         return path
@@ -219,9 +256,9 @@ class PreferenceScorer:
         if data.get("format") != "sva-gym/preference":
             raise ValueError(f"{path} is not a PreferenceScorer file (format "
                              f"{data.get('format')!r})")
-        if data.get("version", 1) not in (1, 2):  # 2 added root_only
+        if data.get("version", 1) not in (1, 2, 3):  # 2 added root_only, 3 labels
             raise ValueError(f"{path} is PreferenceScorer format version {data.get('version')}; "
-                             "this sva-gym reads versions 1 and 2: upgrade sva-gym to load it")
+                             "this sva-gym reads versions 1 to 3: upgrade sva-gym to load it")
         self = cls(**data["settings"])
         self.info = DatasetInfo.from_json(data["info"])
         self.norm = {k: np.asarray(v) for k, v in data["norm"].items()}

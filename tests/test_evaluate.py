@@ -261,12 +261,56 @@ def test_preference_scorer_root_only_round_trips(tmp_path):
     import torch
 
     data = torch.load(tmp_path / "pref.pt", weights_only=False)
-    del data["settings"]["root_only"]  # a file written before root_only existed
+    assert data["settings"]["labels"] == "value"
+    del data["settings"]["root_only"], data["settings"]["labels"]  # a version-1 file
     torch.save({**data, "version": 1}, tmp_path / "v1.pt")
-    assert not PreferenceScorer.load(tmp_path / "v1.pt").root_only
-    torch.save({**data, "version": 3}, tmp_path / "v3.pt")
-    with pytest.raises(ValueError, match="format version 3; this sva-gym reads versions 1 and 2"):
-        PreferenceScorer.load(tmp_path / "v3.pt")
+    old = PreferenceScorer.load(tmp_path / "v1.pt")
+    assert not old.root_only and old.labels == "value"
+    torch.save({**data, "version": 4}, tmp_path / "v4.pt")
+    with pytest.raises(ValueError, match="format version 4; this sva-gym reads versions 1 to 3"):
+        PreferenceScorer.load(tmp_path / "v4.pt")
+
+
+def test_preference_pairs_distance_labels_order_by_closeness_to_the_best_candidate():
+    # one state, four candidates; the best (target 5) is action 0.0; closeness to it decides,
+    # not the targets: action 0.1 (target 1) beats action 1.0 (target 4)
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.zeros(1), action=np.array([a, a]), target=t)
+        for a, t in ((1.0, 4.0), (0.0, 5.0), (0.1, 1.0), (-0.5, 3.0)))
+    assert preference_pairs(ds).tolist() == [[1, 0], [0, 2], [0, 3], [1, 2], [1, 3], [3, 2]]
+    assert preference_pairs(ds, labels="distance").tolist() == [
+        [1, 0], [2, 0], [3, 0], [1, 2], [1, 3], [2, 3]]
+    # pairs whose RMSEs differ by min_gap or less are dropped (0.0 vs 0.1, and 0.1 vs 0.5)
+    assert preference_pairs(ds, labels="distance", min_gap=0.45).tolist() == [
+        [1, 0], [2, 0], [3, 0], [1, 3]]
+    with pytest.raises(ValueError, match="labels must be one of"):
+        preference_pairs(ds, labels="rmse")
+    with pytest.raises(ValueError, match="labels must be one of"):
+        PreferenceScorer(labels="rmse")
+
+
+def test_preference_pairs_distance_labels_on_discrete_actions_count_mismatches():
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.zeros(1), action=np.array(a), target=t)
+        for a, t in ((2, 1.0), (0, 3.0), (1, 2.0)))
+    ds = sva_gym.ValueDataset(list(ds), info=sva_gym.DatasetInfo((1,), (), discrete_n=3))
+    # the best (action 0) beats both others; 2 and 1 both mismatch it: a tie, no pair
+    assert preference_pairs(ds, labels="distance").tolist() == [[1, 0], [1, 2]]
+
+
+def test_preference_scorer_distance_labels_round_trip(tmp_path):
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.array([x]), action=np.array([a]), target=float(a * np.sign(x)),
+                       episode=i)
+        for i, x in enumerate(np.linspace(-1, 1, 20)) for a in (-1.0, 0.5, 1.0))
+    scorer = PreferenceScorer(epochs=5, hidden=16, labels="distance").fit(ds)
+    assert scorer.num_pairs == len(preference_pairs(ds, labels="distance"))
+    assert "labels='distance'" in repr(scorer)
+    back = PreferenceScorer.load(scorer.save(tmp_path / "pref.pt"))
+    assert back.labels == "distance"
+    cands = np.array([[-1.0], [0.5], [1.0]])
+    assert np.array_equal(back.predict(np.array([0.3]), cands)[0],
+                          scorer.predict(np.array([0.3]), cands)[0])
 
 
 def test_preference_scorer_ranks_a_known_pair():
@@ -342,11 +386,11 @@ def test_cli_eval_every_arm(tmp_path, capsys):
     out = capsys.readouterr().out
     res = EvalResults.from_json(tmp_path / "arms.json")
     assert res.arms == ["base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root",
-                        "oracle"]
+                        "preference-distance", "oracle"]
     assert sorted({r.seed for r in res.records}) == [3, 4]  # held out: the last 2 of 5
     assert "Verifier gap" in out and (tmp_path / "arms.png").exists()
     task = json.loads((tmp_path / "results.json").read_text())["tasks"][0]
-    assert task["preference_root"]["pairs"] > 0
+    assert task["preference_root"]["pairs"] > 0 and task["preference_distance"]["pairs"] > 0
 
 
 def test_cli_scale_and_calibrate(tmp_path, capsys):
@@ -500,14 +544,16 @@ def test_run_task_preference_root_learns_from_the_search_roots_only():
     from sva_gym.bench import search_dataset
 
     s = Settings(seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=12, rollout_depth=2,
-                 arms=("preference", "preference-root"), lambda_u_grid=(0.0,),
-                 qmodel={"epochs": 2})
+                 arms=("preference", "preference-root", "preference-distance"),
+                 lambda_u_grid=(0.0,), qmodel={"epochs": 2})
     out = run_task(CorridorEnv, Uniform(2), s, task="corridor", log=lambda m: None)
     ds, _ = search_dataset(CorridorEnv(), Uniform(2), out["search_seeds"], s, task="corridor")
     assert out["preference"]["pairs"] == len(preference_pairs(ds))
     assert out["preference_root"]["pairs"] == len(preference_pairs(ds, root_only=True))
+    assert out["preference_distance"]["pairs"] == len(preference_pairs(ds, labels="distance"))
     assert 0 < out["preference_root"]["pairs"] < out["preference"]["pairs"]
-    assert {e["arm"] for e in out["episodes"]} == {"preference", "preference-root"}
+    assert {e["arm"] for e in out["episodes"]} == {"preference", "preference-root",
+                                                   "preference-distance"}
 
 
 def _sweep(outcomes):
