@@ -10,23 +10,30 @@ cells. Each cell has its own search and fitted models, so the second interval al
 how much a new search and fit move the difference; the first holds them fixed. An arm
 missing from some runs is compared on the episodes it has (the ``pairs`` column).
 
+Runs whose ``results.json`` holds a scaling sweep of both scorers (``Settings.scale_scorers``
+with ``"preference"``: arms ``N=8`` and ``preference N=8``, ...) are pooled per N: each
+scorer's success and SVA minus the preference scorer at the same N, with the same two kinds
+of interval. Runs without the preference scorer's sweep are left out of that table.
+
 Runs that also have a ``duel.json`` (the head-to-head of SVA and the preference scorer,
 ``Settings.duel_repeats``) are pooled too: agreement, SVA minus preference on their
 disagreements, and, where every such run has the reference, each scorer's gain over the
 policy's own sample, with the same two kinds of interval.
 """
+import json
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 from sva_gym.duel import DuelResult
 from sva_gym.evaluate import EvalResults
+from sva_gym.report import EpisodeRecord
 
 
 def main(dirs: list[str]) -> None:
     if not dirs:
         sys.exit(__doc__)
-    pooled, seen, duels = EvalResults(), set(), []
+    pooled, seen, duels, scale, scale_runs = EvalResults(), set(), [], EvalResults(), 0
     for d in dirs:
         path = Path(d) / "arms.json"
         if not path.exists():
@@ -38,6 +45,10 @@ def main(dirs: list[str]) -> None:
         if "sva" not in run.arms:
             sys.exit(f"{path} has no 'sva' arm (arms: {run.arms}): nothing to compare against")
         pooled = pooled + EvalResults(replace(r, task=f"{d}/{r.task}") for r in run.records)
+        sweep = scale_records(Path(d) / "results.json")
+        if sweep:
+            scale_runs += 1
+            scale = scale + EvalResults(replace(r, task=f"{d}/{r.task}") for r in sweep)
         if (Path(d) / "duel.json").exists():
             duel = DuelResult.load(Path(d) / "duel.json")
             duels.append(DuelResult(duel.names, [replace(x, task=f"{d}/{x.task}")
@@ -57,8 +68,39 @@ def main(dirs: list[str]) -> None:
         c = pooled.paired("sva", arm, resample="task")
         print(f"| {arm} | {rate:.3f} | {n} | {d['diff']:+.3f} | [{d['low']:+.3f}, {d['high']:+.3f}] "
               f"| [{c['low']:+.3f}, {c['high']:+.3f}] | {d['pairs']} | {d['wins']} | {d['losses']} |")
+    if scale_runs:
+        print_scale(scale, scale_runs)
     if duels:
         print_duels(DuelResult.merge(duels), len(duels))
+
+
+def scale_records(path: Path) -> list[EpisodeRecord]:
+    """The scaling sweep's episodes of one run, if it swept the preference scorer too."""
+    if not path.exists():
+        return []
+    tasks = json.loads(path.read_text()).get("tasks", [])
+    recs = [EpisodeRecord(**e) for t in tasks for e in t.get("scale", [])]
+    if not any(r.arm.startswith("preference N=") for r in recs):
+        return []
+    return recs
+
+
+def print_scale(scale: EvalResults, runs: int) -> None:
+    ns = sorted({int(a.split("=")[1]) for a in scale.arms if a.startswith("N=")})
+    print(f"\nScaling sweep, {runs} runs with both scorers: SVA against the preference scorer "
+          f"at the same N\n")
+    print("| N | sva | preference | episodes | sva minus preference | 95% paired CI | "
+          "95% CI, (run, task) resampled |")
+    print("|---:|---:|---:|---:|---:|---|---|")
+    for n in ns:
+        a, b = f"N={n}", f"preference N={n}"
+        if b not in scale.arms:
+            continue
+        d = scale.paired(a, b)
+        c = scale.paired(a, b, resample="task")
+        print(f"| {n} | {scale.success_rate(a):.3f} | {scale.success_rate(b):.3f} | "
+              f"{d['pairs']} | {d['diff']:+.3f} | [{d['low']:+.3f}, {d['high']:+.3f}] | "
+              f"[{c['low']:+.3f}, {c['high']:+.3f}] |")
 
 
 def print_duels(duel: DuelResult, runs: int) -> None:

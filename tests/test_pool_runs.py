@@ -72,3 +72,32 @@ def test_pool_runs_pools_the_duels(tmp_path, capsys):
     assert "| sva - preference, disagreements | +1.667 | [+1.000, +3.000] | [+1.000, +3.000] |" in out
     # every decision against the reference: 1, 1, 1 (a) and 3, 1 (b) -> mean 7/5
     assert "| sva - policy sample, every decision | +1.400 |" in out
+
+
+def test_pool_runs_pools_the_scaling_sweeps_per_n(tmp_path, capsys):
+    import json
+
+    main = runpy.run_path(str(SCRIPT))["main"]
+
+    def sweep(name, outcomes, with_preference=True):
+        d = _run(tmp_path, name, {"sva": [1], "base": [0]})
+        eps = [{"arm": arm, "task": "t", "seed": seed, "success": bool(w),
+                "episode_return": 0.0, "length": 1, "decisions": 1, "invalid_steps": 0,
+                "terminated": False, "truncated": False, "propose_seconds": 0.0,
+                "score_seconds": 0.0, "choose_seconds": 0.0, "lookahead_steps": 0, "repeat": 0}
+               for arm, wins in outcomes.items() for seed, w in enumerate(wins)
+               if with_preference or not arm.startswith("preference")]
+        (Path(d) / "results.json").write_text(json.dumps({"tasks": [{"scale": eps}]}))
+        return d
+
+    a = sweep("a", {"N=1": [0, 0], "N=4": [1, 1], "preference N=1": [0, 0],
+                    "preference N=4": [1, 0]})
+    b = sweep("b", {"N=1": [1, 0], "N=4": [0, 1], "preference N=1": [1, 0],
+                    "preference N=4": [0, 0]})
+    c = sweep("c", {"N=1": [1, 1], "N=4": [1, 1]}, with_preference=False)  # SVA only: left out
+    main([a, b, c])
+    out = capsys.readouterr().out
+    assert "Scaling sweep, 2 runs with both scorers" in out
+    assert "| 1 | 0.250 | 0.250 | 4 | +0.000 |" in out
+    # N = 4: SVA 3 of 4, preference 1 of 4; differences 0, 1 (run a) and 0, 1 (run b)
+    assert "| 4 | 0.750 | 0.250 | 4 | +0.500 | [+0.000, +1.000] | [+0.500, +0.500] |" in out
