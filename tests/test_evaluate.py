@@ -682,3 +682,32 @@ def test_cli_scale_scorers(tmp_path, capsys):
                  "--out", str(tmp_path / "x")]) == 2
     assert "scale_scorers must be a tuple of distinct names from" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_run_task_an_extra_arm_changes_no_other_arms_episodes():
+    # what the re-runs of benchmarks/results/metaworld-preference-distance/ rely on: the
+    # search, fits and lambda sweep do not depend on which arms run, and each arm's episodes
+    # are seeded on their own, so adding or dropping an arm leaves the others' episodes as
+    # they were
+    s = Settings(seeds=(0, 1, 2, 3, 4), val_seeds=(10, 11), num_candidates=2,
+                 num_simulations=12, rollout_depth=2, n=2, lambda_u_grid=(0.0, 0.5),
+                 lambda_p_grid=(0.0,), qmodel={"epochs": 2})
+    from dataclasses import replace
+
+    def episodes(arms):
+        out = run_task(CorridorEnv, Uniform(2), replace(s, arms=arms), task="c",
+                       log=lambda m: None)
+        by_arm: dict[str, list] = {}
+        for e in out["episodes"]:
+            by_arm.setdefault(e["arm"], []).append(
+                (e["seed"], e["repeat"], e["success"], e["episode_return"], e["length"]))
+        return by_arm, out
+
+    few, _ = episodes(("sva", "preference"))
+    many, out = episodes(("base", "sva", "no-mcts", "preference", "preference-root",
+                          "preference-distance"))
+    assert set(many) == {"base", "sva", "no-mcts", "preference", "preference-root",
+                         "preference-distance"}
+    for arm in ("sva", "preference"):
+        assert len(few[arm]) == 2 and few[arm] == many[arm], arm
+    assert out["preference_distance"]["pairs"] > 0
