@@ -46,8 +46,12 @@ def _torch():
 LABELS = ("value", "distance")  # preference_pairs(labels=), PreferenceScorer(labels=)
 
 
-def _closeness(dataset: ValueDataset, idx: list[int], targets: np.ndarray) -> np.ndarray:
-    """Minus each candidate's RMSE to the state's highest-target candidate (discrete: mismatch rate)."""
+def _closeness(dataset: ValueDataset, idx: list[int], targets: np.ndarray) -> np.ndarray | None:
+    """Minus each candidate's RMSE to the state's highest-target candidate (discrete: mismatch
+    rate); ``None`` when no candidate's target is strictly the highest (no reference)."""
+    t = np.sort(targets[idx])
+    if t[-1] <= t[-2]:
+        return None
     acts = np.stack([np.asarray(dataset[i].action, np.float64).reshape(-1) for i in idx])
     ref = acts[int(np.argmax(targets[idx]))]
     if dataset.info.discrete_n:
@@ -64,8 +68,10 @@ def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_p
     observation (every edge of one search node does). With ``labels="value"``
     the candidates are ordered by their targets (MCTS Q-values); with
     ``labels="distance"`` by their closeness (RMSE over the chunk) to the
-    state's highest-target candidate, which wins against all the others.
-    Pairs whose labels differ by ``min_gap`` or less are dropped; at most
+    state's highest-target candidate, which wins against all the others (a
+    state whose highest target is shared by two candidates has no reference and
+    gives no pairs). Pairs whose labels (targets, or RMSEs) differ by
+    ``min_gap`` or less are dropped; at most
     ``max_pairs_per_state`` random pairs are kept per state. With ``root_only``
     only the search roots (depth 0, the states where the policy had to decide)
     give pairs.
@@ -87,6 +93,8 @@ def preference_pairs(dataset: ValueDataset, *, min_gap: float = 0.0, max_pairs_p
         if len(idx) < 2:
             continue
         label = targets[idx] if labels == "value" else _closeness(dataset, idx, targets)
+        if label is None:
+            continue
         pairs = []
         for a in range(len(idx)):
             for b in range(a + 1, len(idx)):

@@ -283,6 +283,18 @@ def test_preference_pairs_distance_labels_order_by_closeness_to_the_best_candida
     # pairs whose RMSEs differ by min_gap or less are dropped (0.0 vs 0.1, and 0.1 vs 0.5)
     assert preference_pairs(ds, labels="distance", min_gap=0.45).tolist() == [
         [1, 0], [2, 0], [3, 0], [1, 3]]
+    # chunks of shape (2, 3): RMSE over all six numbers; a state whose best target is shared
+    # has no reference and gives no pairs (its value pairs keep the strict orderings)
+    chunks = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.ones(1), action=np.full((2, 3), a) + np.eye(2, 3) * e, target=t)
+        for a, e, t in ((0.0, 0.0, 2.0), (0.0, 3.0, 1.0), (1.0, 0.0, 0.0)))
+    # RMSE to the best (all zeros): sqrt(2 * 9 / 6) = 1.73 for the second, 1.0 for the third
+    assert preference_pairs(chunks, labels="distance").tolist() == [[0, 1], [0, 2], [2, 1]]
+    tied = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.zeros(1), action=np.array([a]), target=t)
+        for a, t in ((0.0, 2.0), (1.0, 2.0), (0.5, 1.0)))
+    assert preference_pairs(tied, labels="distance").shape == (0, 2)
+    assert preference_pairs(tied).tolist() == [[0, 2], [1, 2]]
     with pytest.raises(ValueError, match="labels must be one of"):
         preference_pairs(ds, labels="rmse")
     with pytest.raises(ValueError, match="labels must be one of"):

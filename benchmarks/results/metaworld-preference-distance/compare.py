@@ -1,9 +1,10 @@
-"""Pair a re-run's extra arms with a stored run after checking SVA's episodes are identical.
+"""Pair a re-run's arms with a stored run after checking the re-run repeated it exactly.
 
     python compare.py STORED_RUN_DIR RERUN_DIR [STORED_RUN_DIR RERUN_DIR ...]
 
-Prints, per pair of directories and pooled: SVA's episodes equal or not (success and
-episode return), each arm's success,
+Prints, per pair of directories and pooled: whether the searched data (each task's search
+statistics) and the base policy's and SVA's episodes (those the re-run has; success and
+episode return) are identical, each arm's success,
 and SVA minus each arm with 95% paired bootstrap intervals over episodes and over whole
 (run, task) cells; then the
 value-ordered preference scorer minus each re-run arm.
@@ -25,6 +26,12 @@ def episodes(run: str, what: str = "success") -> dict[str, dict[tuple, object]]:
         for e in t["episodes"]:
             out.setdefault(e["arm"], {})[tuple(e[k] for k in KEY)] = e[what]
     return out
+
+
+def searches(run: str) -> list[dict]:
+    """Each task's search statistics (samples, env steps, ...), timings left out."""
+    data = json.loads((Path(run) / "results.json").read_text())
+    return [{k: v for k, v in t["search"].items() if "seconds" not in k} for t in data["tasks"]]
 
 
 def paired(a: np.ndarray, b: np.ndarray, draws: int = 10_000) -> tuple[float, float, float]:
@@ -51,14 +58,17 @@ cells: list[str] = []
 args = sys.argv[1:]
 for stored_dir, rerun_dir in zip(args[::2], args[1::2], strict=True):
     stored, rerun = episodes(stored_dir), episodes(rerun_dir)
-    same = stored["sva"] == rerun["sva"] and (episodes(stored_dir, "episode_return")["sva"]
-                                              == episodes(rerun_dir, "episode_return")["sva"])
-    print(f"{stored_dir} vs {rerun_dir}: SVA episodes identical (success and return): {same}")
+    returns_s, returns_r = episodes(stored_dir, "episode_return"), episodes(rerun_dir,
+                                                                            "episode_return")
+    checked = [a for a in ("sva", "base") if a in rerun]
+    same = all(stored[a] == rerun[a] and returns_s[a] == returns_r[a] for a in checked)
+    same = same and searches(stored_dir) == searches(rerun_dir)
+    print(f"{stored_dir} vs {rerun_dir}: searched data and {', '.join(checked)} episodes "
+          f"identical (success and return): {same}")
     if not same:
-        diff = sum(stored["sva"][k] != rerun["sva"].get(k) for k in stored["sva"])
-        print(f"  {diff} of {len(stored['sva'])} SVA episodes differ: not paired, skipped")
+        print("  not paired, skipped")
         continue
-    merged = {**stored, **{a: v for a, v in rerun.items() if a != "sva"}}
+    merged = {**stored, **{a: v for a, v in rerun.items() if a not in checked}}
     keys = sorted(stored["sva"])
     for arm, eps in merged.items():
         pooled.setdefault(arm, []).extend(eps[k] for k in keys)
@@ -84,7 +94,7 @@ if pooled:
 
     if "preference" in pooled:
         pref = np.array(pooled["preference"])
-        extra = {a for d in args[1::2] for a in episodes(d)} - {"sva"}
+        extra = {a for d in args[1::2] for a in episodes(d)} - {"sva", "base"}
         for arm in sorted(extra & set(pooled)):
             if arm == "preference":
                 continue
