@@ -483,6 +483,8 @@ PROFILES: dict[str, Settings] = {
     # the members' spread catches push's and pick-place's tails at lambda_u 3; BENCHMARKS.md)
     # (+ the head-to-head duel of SVA and the preference scorer on the held-out seeds, a
     # diagnostic after the arms and the scaling sweep that changes no other stage's numbers)
+    # Every profile runs all of ARMS, so preference-distance, added after the runs of the
+    # older profiles, now runs in them too; it changes no other arm's episodes.
     "quick": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
                      lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True),
     "quick-v8": _QUICK_V8,

@@ -249,10 +249,15 @@ class PreferenceScorer:
             raise RuntimeError("this PreferenceScorer is not fitted; call fit(dataset)")
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"format": "sva-gym/preference", "version": 3, "info": self.info.to_json(),
-                    "settings": {k: getattr(self, k) for k in (
-                        "hidden", "layers", "epochs", "lr", "batch_size", "min_gap",
-                        "max_pairs_per_state", "root_only", "labels", "seed", "num_threads")},
+        keys = ["hidden", "layers", "epochs", "lr", "batch_size", "min_gap",
+                "max_pairs_per_state", "root_only", "seed", "num_threads"]
+        # value labels write version 2, which sva-gym releases before labels existed read
+        version = 2 if self.labels == "value" else 3
+        if version == 3:
+            keys.append("labels")
+        torch.save({"format": "sva-gym/preference", "version": version,
+                    "info": self.info.to_json(),
+                    "settings": {k: getattr(self, k) for k in keys},
                     "norm": {k: v.tolist() for k, v in self.norm.items()},
                     "state_dict": self.net.state_dict(), "num_pairs": self.num_pairs}, path)
         return path

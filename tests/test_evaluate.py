@@ -261,8 +261,9 @@ def test_preference_scorer_root_only_round_trips(tmp_path):
     import torch
 
     data = torch.load(tmp_path / "pref.pt", weights_only=False)
-    assert data["settings"]["labels"] == "value"
-    del data["settings"]["root_only"], data["settings"]["labels"]  # a version-1 file
+    # value labels are written as version 2 (no labels key), readable before labels existed
+    assert data["version"] == 2 and "labels" not in data["settings"]
+    del data["settings"]["root_only"]  # a version-1 file
     torch.save({**data, "version": 1}, tmp_path / "v1.pt")
     old = PreferenceScorer.load(tmp_path / "v1.pt")
     assert not old.root_only and old.labels == "value"
@@ -320,6 +321,10 @@ def test_preference_scorer_distance_labels_round_trip(tmp_path):
     assert "labels='distance'" in repr(scorer)
     back = PreferenceScorer.load(scorer.save(tmp_path / "pref.pt"))
     assert back.labels == "distance"
+    import torch
+
+    data = torch.load(tmp_path / "pref.pt", weights_only=False)
+    assert data["version"] == 3 and data["settings"]["labels"] == "distance"
     cands = np.array([[-1.0], [0.5], [1.0]])
     assert np.array_equal(back.predict(np.array([0.3]), cands)[0],
                           scorer.predict(np.array([0.3]), cands)[0])
