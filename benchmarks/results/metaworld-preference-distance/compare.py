@@ -6,15 +6,16 @@ Prints, per pair of directories and pooled: whether the searched data (each task
 statistics) and the base policy's and SVA's episodes (those the re-run has; success and
 episode return) are identical, each arm's success,
 and SVA minus each arm with 95% paired bootstrap intervals over episodes and over whole
-(run, task) cells; then the
+(run, task) cells (``EvalResults.paired``, as ``benchmarks/pool_runs.py``); then the
 value-ordered preference scorer minus each re-run arm.
 """
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
+from sva_gym.evaluate import EvalResults
 
 KEY = ("task", "seed", "repeat")
 
@@ -34,27 +35,7 @@ def searches(run: str) -> list[dict]:
     return [{k: v for k, v in t["search"].items() if "seconds" not in k} for t in data["tasks"]]
 
 
-def paired(a: np.ndarray, b: np.ndarray, draws: int = 10_000) -> tuple[float, float, float]:
-    d = a.astype(float) - b.astype(float)
-    rng = np.random.default_rng(0)
-    boot = d[rng.integers(0, len(d), (draws, len(d)))].mean(1)
-    return d.mean(), *np.percentile(boot, [2.5, 97.5])
-
-
-def paired_cells(a: np.ndarray, b: np.ndarray, cells: np.ndarray,
-                 draws: int = 10_000) -> tuple[float, float]:
-    """The same difference with whole (run, task) cells resampled (each its own search)."""
-    d = a.astype(float) - b.astype(float)
-    ids = np.unique(cells)
-    sums = np.array([d[cells == c].sum() for c in ids])
-    counts = np.array([(cells == c).sum() for c in ids])
-    pick = np.random.default_rng(0).integers(0, len(ids), (draws, len(ids)))
-    boot = sums[pick].sum(1) / counts[pick].sum(1)
-    return tuple(np.percentile(boot, [2.5, 97.5]))
-
-
-pooled: dict[str, list[bool]] = {}
-cells: list[str] = []
+pooled = EvalResults()
 args = sys.argv[1:]
 for stored_dir, rerun_dir in zip(args[::2], args[1::2], strict=True):
     stored, rerun = episodes(stored_dir), episodes(rerun_dir)
@@ -68,37 +49,32 @@ for stored_dir, rerun_dir in zip(args[::2], args[1::2], strict=True):
     if not same:
         print("  not paired, skipped")
         continue
-    merged = {**stored, **{a: v for a, v in rerun.items() if a not in checked}}
-    keys = sorted(stored["sva"])
-    for arm, eps in merged.items():
-        pooled.setdefault(arm, []).extend(eps[k] for k in keys)
-    cells.extend(f"{stored_dir}/{k[0]}" for k in keys)
-    line = ", ".join(f"{a} {np.mean([v[k] for k in keys]):.3f}" for a, v in merged.items())
-    print(f"  {len(keys)} episodes per arm: {line}")
+    # the stored run's arms, each re-run arm in place of the stored one; tasks named by run
+    new_arms = set(rerun) - set(checked)
+    recs = [r for r in EvalResults.from_json(Path(stored_dir) / "arms.json").records
+            if r.arm not in new_arms]
+    recs += [r for r in EvalResults.from_json(Path(rerun_dir) / "arms.json").records
+             if r.arm in new_arms]
+    run = EvalResults(replace(r, task=f"{stored_dir}/{r.task}") for r in recs)
+    line = ", ".join(f"{a} {run.success_rate(a):.3f}" for a in run.arms)
+    print(f"  {len(run.select('sva'))} episodes per arm: {line}")
+    pooled = pooled + run
 
-if pooled:
-    sva = np.array(pooled["sva"])
-    print(f"pooled ({len(sva)} episodes per arm):")
-    cell = np.array(cells)
+if pooled.records:
+    print(f"pooled ({len(pooled.select('sva'))} episodes per arm):")
     print("| arm | success | sva - arm [95% paired bootstrap] | (run, task) cells resampled |")
     print("|---|---:|---:|---|")
-    for arm, eps in pooled.items():
-        x = np.array(eps)
+    for arm in pooled.arms:
         if arm == "sva":
-            print(f"| sva | {x.mean():.3f} | | |")
+            print(f"| sva | {pooled.success_rate(arm):.3f} | | |")
             continue
-        m, lo, hi = paired(sva, x)
-        clo, chi = paired_cells(sva, x, cell)
-        print(f"| {arm} | {x.mean():.3f} | {m:+.3f} [{lo:+.3f}, {hi:+.3f}] "
-              f"| [{clo:+.3f}, {chi:+.3f}] |")
-
-    if "preference" in pooled:
-        pref = np.array(pooled["preference"])
-        extra = {a for d in args[1::2] for a in episodes(d)} - {"sva", "base"}
-        for arm in sorted(extra & set(pooled)):
-            if arm == "preference":
-                continue
-            m, lo, hi = paired(pref, np.array(pooled[arm]))
-            clo, chi = paired_cells(pref, np.array(pooled[arm]), np.array(cells))
-            print(f"preference - {arm}: {m:+.3f} [{lo:+.3f}, {hi:+.3f}], cells resampled "
-                  f"[{clo:+.3f}, {chi:+.3f}]")
+        d, c = pooled.paired("sva", arm), pooled.paired("sva", arm, resample="task")
+        print(f"| {arm} | {pooled.success_rate(arm):.3f} | {d['diff']:+.3f} "
+              f"[{d['low']:+.3f}, {d['high']:+.3f}] | [{c['low']:+.3f}, {c['high']:+.3f}] |")
+    extra = {a for d in args[1::2] for a in episodes(d)} - {"sva", "base", "preference"}
+    if "preference" in pooled.arms:
+        for arm in sorted(extra & set(pooled.arms)):
+            d, c = pooled.paired("preference", arm), pooled.paired("preference", arm,
+                                                                    resample="task")
+            print(f"preference - {arm}: {d['diff']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}], "
+                  f"cells resampled [{c['low']:+.3f}, {c['high']:+.3f}]")
