@@ -2,6 +2,9 @@
 
     python compare.py STORED_RUN_DIR RERUN_DIR [STORED_RUN_DIR RERUN_DIR ...]
 
+A RERUN_DIR of ``-`` takes the stored run as it is (a run made after the fix, whose own
+``preference-distance`` arm is the current one): nothing to check, every arm its own.
+
 Prints, per pair of directories and pooled: whether the searched data (each task's search
 statistics) and the base policy's and SVA's episodes (those the re-run has; success and
 episode return) are identical, each arm's success,
@@ -38,6 +41,13 @@ def searches(run: str) -> list[dict]:
 pooled = EvalResults()
 args = sys.argv[1:]
 for stored_dir, rerun_dir in zip(args[::2], args[1::2], strict=True):
+    if rerun_dir == "-":
+        run = EvalResults(replace(r, task=f"{stored_dir}/{r.task}")
+                          for r in EvalResults.from_json(Path(stored_dir) / "arms.json").records)
+        print(f"{stored_dir}: taken as it is, {len(run.select('sva'))} episodes per arm: "
+              + ", ".join(f"{a} {run.success_rate(a):.3f}" for a in run.arms))
+        pooled = pooled + run
+        continue
     stored, rerun = episodes(stored_dir), episodes(rerun_dir)
     returns_s, returns_r = episodes(stored_dir, "episode_return"), episodes(rerun_dir,
                                                                             "episode_return")
@@ -71,7 +81,8 @@ if pooled.records:
         d, c = pooled.paired("sva", arm), pooled.paired("sva", arm, resample="task")
         print(f"| {arm} | {pooled.success_rate(arm):.3f} | {d['diff']:+.3f} "
               f"[{d['low']:+.3f}, {d['high']:+.3f}] | [{c['low']:+.3f}, {c['high']:+.3f}] |")
-    extra = {a for d in args[1::2] for a in episodes(d)} - {"sva", "base", "preference"}
+    extra = ({a for d in args[1::2] if d != "-" for a in episodes(d)}
+             - {"sva", "base", "preference"}) or {"preference-distance"}
     if "preference" in pooled.arms:
         for arm in sorted(extra & set(pooled.arms)):
             d, c = pooled.paired("preference", arm), pooled.paired("preference", arm,
