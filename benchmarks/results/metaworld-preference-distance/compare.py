@@ -41,31 +41,27 @@ def searches(run: str) -> list[dict]:
 pooled = EvalResults()
 args = sys.argv[1:]
 for stored_dir, rerun_dir in zip(args[::2], args[1::2], strict=True):
+    recs = EvalResults.from_json(Path(stored_dir) / "arms.json").records
     if rerun_dir == "-":
-        run = EvalResults(replace(r, task=f"{stored_dir}/{r.task}")
-                          for r in EvalResults.from_json(Path(stored_dir) / "arms.json").records)
-        print(f"{stored_dir}: taken as it is, {len(run.select('sva'))} episodes per arm: "
-              + ", ".join(f"{a} {run.success_rate(a):.3f}" for a in run.arms))
-        pooled = pooled + run
-        continue
-    stored, rerun = episodes(stored_dir), episodes(rerun_dir)
-    returns_s, returns_r = episodes(stored_dir, "episode_return"), episodes(rerun_dir,
-                                                                            "episode_return")
-    checked = [a for a in ("sva", "base") if a in rerun]
-    same = all(stored[a] == rerun[a] and returns_s[a] == returns_r[a] for a in checked)
-    same = same and searches(stored_dir) == searches(rerun_dir)
-    print(f"{stored_dir} vs {rerun_dir}: searched data and {', '.join(checked)} episodes "
-          f"identical (success and return): {same}")
-    if not same:
-        print("  not paired, skipped")
-        continue
-    # the stored run's arms, each re-run arm in place of the stored one; tasks named by run
-    new_arms = set(rerun) - set(checked)
-    recs = [r for r in EvalResults.from_json(Path(stored_dir) / "arms.json").records
-            if r.arm not in new_arms]
-    recs += [r for r in EvalResults.from_json(Path(rerun_dir) / "arms.json").records
-             if r.arm in new_arms]
-    run = EvalResults(replace(r, task=f"{stored_dir}/{r.task}") for r in recs)
+        print(f"{stored_dir}: taken as it is")
+    else:
+        stored, rerun = episodes(stored_dir), episodes(rerun_dir)
+        returns_s, returns_r = (episodes(stored_dir, "episode_return"),
+                                episodes(rerun_dir, "episode_return"))
+        checked = [a for a in ("sva", "base") if a in rerun]
+        same = all(stored[a] == rerun[a] and returns_s[a] == returns_r[a] for a in checked)
+        same = same and searches(stored_dir) == searches(rerun_dir)
+        print(f"{stored_dir} vs {rerun_dir}: searched data and {', '.join(checked)} episodes "
+              f"identical (success and return): {same}")
+        if not same:
+            print("  not paired, skipped")
+            continue
+        # the stored run's arms, each re-run arm in place of the stored one
+        new_arms = set(rerun) - set(checked)
+        recs = [r for r in recs if r.arm not in new_arms]
+        recs += [r for r in EvalResults.from_json(Path(rerun_dir) / "arms.json").records
+                 if r.arm in new_arms]
+    run = EvalResults(replace(r, task=f"{stored_dir}/{r.task}") for r in recs)  # tasks by run
     line = ", ".join(f"{a} {run.success_rate(a):.3f}" for a in run.arms)
     print(f"  {len(run.select('sva'))} episodes per arm: {line}")
     pooled = pooled + run
@@ -81,8 +77,10 @@ if pooled.records:
         d, c = pooled.paired("sva", arm), pooled.paired("sva", arm, resample="task")
         print(f"| {arm} | {pooled.success_rate(arm):.3f} | {d['diff']:+.3f} "
               f"[{d['low']:+.3f}, {d['high']:+.3f}] | [{c['low']:+.3f}, {c['high']:+.3f}] |")
+    # the re-run arms, and the fixed arm itself in runs taken as they are
     extra = ({a for d in args[1::2] if d != "-" for a in episodes(d)}
-             - {"sva", "base", "preference"}) or {"preference-distance"}
+             | ({"preference-distance"} if "-" in args[1::2] else set())) - {"sva", "base",
+                                                                             "preference"}
     if "preference" in pooled.arms:
         for arm in sorted(extra & set(pooled.arms)):
             d, c = pooled.paired("preference", arm), pooled.paired("preference", arm,
