@@ -101,3 +101,30 @@ def test_pool_runs_pools_the_scaling_sweeps_per_n(tmp_path, capsys):
     assert "| 1 | 0.250 | 0.250 | 4 | +0.000 |" in out
     # N = 4: SVA 3 of 4, preference 1 of 4; differences 0, 1 (run a) and 0, 1 (run b)
     assert "| 4 | 0.750 | 0.250 | 4 | +0.500 | [+0.000, +1.000] | [+0.500, +0.500] |" in out
+
+
+def test_pool_runs_pairs_a_rerun_arm_after_checking_the_base_episodes(tmp_path, capsys):
+    main = runpy.run_path(str(SCRIPT))["main"]
+    a = _run(tmp_path, "a", {"sva": [1, 1, 0], "base": [0, 1, 0], "oracle": [0, 0, 0]})
+    # the re-run: the same base episodes, a deeper oracle and a new arm
+    r = _run(tmp_path, "r", {"base": [0, 1, 0], "oracle": [1, 1, 1], "oracle-d6": [1, 0, 1]})
+    main([f"{a}:{r}"])
+    out = capsys.readouterr().out
+    assert "1 runs, 3 SVA episodes" in out
+    # the re-run's oracle replaces the stored one: sva 1,1,0 minus 1,1,1
+    assert "| oracle | 1.000 | 3 | -0.333 |" in out
+    assert "| oracle-d6 | 0.667 | 3 | +0.000 |" in out
+    assert "| base | 0.333 | 3 | +0.333 |" in out  # the stored base, the same as the re-run's
+
+
+def test_pool_runs_refuses_a_rerun_whose_base_episodes_differ(tmp_path):
+    main = runpy.run_path(str(SCRIPT))["main"]
+    a = _run(tmp_path, "a", {"sva": [1, 1], "base": [0, 1]})
+    r = _run(tmp_path, "r", {"base": [0, 0], "oracle": [1, 1]})
+    with pytest.raises(SystemExit, match=r"'base' episodes differ .*\('t', 1, 0\)"):
+        main([f"{a}:{r}"])
+    r2 = _run(tmp_path, "r2", {"oracle": [1, 1]})
+    with pytest.raises(SystemExit, match="arm 'base' is needed in both runs"):
+        main([f"{a}:{r2}"])
+    with pytest.raises(SystemExit, match="arms.json not found"):
+        main([f"{a}:{tmp_path / 'missing'}"])

@@ -9,27 +9,19 @@ Prints, per pair of directories and pooled: whether the searched data (each task
 statistics) and the base policy's and SVA's episodes (those the re-run has; success and
 episode return) are identical, each arm's success,
 and SVA minus each arm with 95% paired bootstrap intervals over episodes and over whole
-(run, task) cells (``EvalResults.paired``, as ``benchmarks/pool_runs.py``); then the
+(run, task) cells (``benchmarks/pool_runs.py``'s table and its ``merge_rerun``); then the
 value-ordered preference scorer minus each re-run arm.
 """
 
 import json
+import runpy
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 from sva_gym.evaluate import EvalResults
 
-KEY = ("task", "seed", "repeat")
-
-
-def episodes(run: str, what: str = "success") -> dict[str, dict[tuple, object]]:
-    data = json.loads((Path(run) / "results.json").read_text())
-    out: dict[str, dict[tuple, object]] = {}
-    for t in data["tasks"]:
-        for e in t["episodes"]:
-            out.setdefault(e["arm"], {})[tuple(e[k] for k in KEY)] = e[what]
-    return out
+POOL = runpy.run_path(str(Path(__file__).resolve().parents[2] / "pool_runs.py"))
 
 
 def searches(run: str) -> list[dict]:
@@ -38,51 +30,40 @@ def searches(run: str) -> list[dict]:
     return [{k: v for k, v in t["search"].items() if "seconds" not in k} for t in data["tasks"]]
 
 
-pooled = EvalResults()
+pooled, extra = EvalResults(), set()
 args = sys.argv[1:]
 for stored_dir, rerun_dir in zip(args[::2], args[1::2], strict=True):
-    recs = EvalResults.from_json(Path(stored_dir) / "arms.json").records
+    stored = EvalResults.from_json(Path(stored_dir) / "arms.json")
     if rerun_dir == "-":
         print(f"{stored_dir}: taken as it is")
+        run, extra = stored, extra | {"preference-distance"}  # the fixed arm, its own
     else:
-        stored, rerun = episodes(stored_dir), episodes(rerun_dir)
-        returns_s, returns_r = (episodes(stored_dir, "episode_return"),
-                                episodes(rerun_dir, "episode_return"))
-        checked = [a for a in ("sva", "base") if a in rerun]
-        same = all(stored[a] == rerun[a] and returns_s[a] == returns_r[a] for a in checked)
-        same = same and searches(stored_dir) == searches(rerun_dir)
+        rerun = EvalResults.from_json(Path(rerun_dir) / "arms.json")
+        checked = tuple(a for a in ("sva", "base") if a in rerun.arms)
+        try:
+            if searches(stored_dir) != searches(rerun_dir):
+                raise ValueError("the searched data differ")
+            run = POOL["merge_rerun"](stored, rerun, checked)
+            same = True
+        except ValueError as e:
+            same = False
+            print(f"  {e}")
         print(f"{stored_dir} vs {rerun_dir}: searched data and {', '.join(checked)} episodes "
               f"identical (success and return): {same}")
         if not same:
             print("  not paired, skipped")
             continue
-        # the stored run's arms, each re-run arm in place of the stored one
-        new_arms = set(rerun) - set(checked)
-        recs = [r for r in recs if r.arm not in new_arms]
-        recs += [r for r in EvalResults.from_json(Path(rerun_dir) / "arms.json").records
-                 if r.arm in new_arms]
-    run = EvalResults(replace(r, task=f"{stored_dir}/{r.task}") for r in recs)  # tasks by run
+        extra |= set(rerun.arms) - set(checked)
+    run = EvalResults(replace(r, task=f"{stored_dir}/{r.task}") for r in run.records)  # by run
     line = ", ".join(f"{a} {run.success_rate(a):.3f}" for a in run.arms)
     print(f"  {len(run.select('sva'))} episodes per arm: {line}")
     pooled = pooled + run
 
 if pooled.records:
     print(f"pooled ({len(pooled.select('sva'))} episodes per arm):")
-    print("| arm | success | sva - arm [95% paired bootstrap] | (run, task) cells resampled |")
-    print("|---|---:|---:|---|")
-    for arm in pooled.arms:
-        if arm == "sva":
-            print(f"| sva | {pooled.success_rate(arm):.3f} | | |")
-            continue
-        d, c = pooled.paired("sva", arm), pooled.paired("sva", arm, resample="task")
-        print(f"| {arm} | {pooled.success_rate(arm):.3f} | {d['diff']:+.3f} "
-              f"[{d['low']:+.3f}, {d['high']:+.3f}] | [{c['low']:+.3f}, {c['high']:+.3f}] |")
-    # the re-run arms, and the fixed arm itself in runs taken as they are
-    extra = ({a for d in args[1::2] if d != "-" for a in episodes(d)}
-             | ({"preference-distance"} if "-" in args[1::2] else set())) - {"sva", "base",
-                                                                             "preference"}
-    if "preference" in pooled.arms:
-        for arm in sorted(extra & set(pooled.arms)):
+    POOL["print_arms"](pooled)
+    if "preference" in pooled.arms:  # the re-run arms (and the fixed arm in runs as they are)
+        for arm in sorted((extra - {"sva", "base", "preference"}) & set(pooled.arms)):
             d, c = pooled.paired("preference", arm), pooled.paired("preference", arm,
                                                                     resample="task")
             print(f"preference - {arm}: {d['diff']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}], "
