@@ -46,7 +46,7 @@ from sva_gym.evaluate import (
 from sva_gym.rollout import Episode, success_fn
 
 __all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas", "run_suite",
-           "run_task", "search_dataset", "split_seeds"]
+           "run_task", "search_dataset", "split_seeds", "verifier_gap_lines"]
 
 # "preference": the preference scorer on pairs from every search node (the samples SVA's Q is
 # trained on), ordered by their MCTS Q-values; "preference-root": on pairs from the search
@@ -485,8 +485,18 @@ PROFILES: dict[str, Settings] = {
     # diagnostic after the arms and the scaling sweep that changes no other stage's numbers)
     # Every profile runs all of ARMS, so preference-distance, added after the runs of the
     # older profiles, now runs in them too; it changes no other arm's episodes.
+    # The oracle looks 6 policy decisions past each candidate (1 in the runs up to seeds
+    # 2300-2319): on fresh validation seeds 590-597 one decision of look-ahead reached 0.69,
+    # three 0.81 and six 0.88 (assembly 0.17 / 0.46 / 0.88), and over the ten held-out runs
+    # the one-decision oracle was below SVA (benchmarks/results/metaworld-oracle-depth/). It
+    # changes no other arm's episodes.
     "quick": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
-                     lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True),
+                     lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True,
+                     oracle_depth=6),
+    # quick with the one-decision oracle: the profile of the runs on seeds 1400-2319 (they
+    # ran as "quick"); every other arm's episodes are the same as quick's
+    "quick-v9": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
+                        lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True),
     "quick-v8": _QUICK_V8,
     # quick-v6 with 24 simulations per decision (about 3x its search; on held-back validation
     # states its Q picked the best candidate more often than the preference scorer did; first
@@ -509,10 +519,11 @@ PROFILES: dict[str, Settings] = {
     # the first quick profile: raw chunks into the Q-model (suite metaworld-step)
     "quick-v1": _QUICK_V1,
     # hours on 2 cores: 30 search / 20 held-out seeds per task, paper-like search settings
+    # (the oracle's look-ahead as quick's: 6 decisions)
     "full": Settings(
         seeds=tuple(range(50)), val_seeds=tuple(range(500, 510)), passk_seeds=10,
         passk_rollouts=16, num_candidates=8, num_simulations=32, rollout_depth=5, n=16,
-        oracle_depth=3, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
+        oracle_depth=6, eval_repeats=2, scale_ns=(1, 2, 4, 8, 16, 32), calib_seeds=4,
         calib_decisions=20, val_repeats=2,
         lambda_u_grid=(0.0, 0.1, 0.5), lambda_p_grid=(0.0, 3.0, 30.0), min_visits=2,
         qmodel=_DEEP_Q, search_prior="uniform", lambda_select="paired",
@@ -597,6 +608,23 @@ def _scale_rows(records: list[dict]) -> list[dict]:
     return rows
 
 
+def verifier_gap_lines(res: EvalResults, oracle_depth: int | None = None) -> list[str]:
+    """The report's verifier-gap line, and a warning when the oracle is no upper bound.
+
+    An oracle below SVA looks too few decisions ahead to bound what a better verifier could
+    get from the same proposals (on the ``metaworld`` suite, one decision of look-ahead
+    left it below SVA and six did not; ``benchmarks/results/metaworld-oracle-depth/``).
+    """
+    gap = res.verifier_gap()
+    lines = [f"Verifier gap (oracle - sva, pooled): {gap:+.2f}", ""]
+    if gap < 0:
+        depth = f"{oracle_depth} decision(s)" if oracle_depth is not None else "its depth"
+        lines += [f"The oracle is below SVA, so it is no upper bound here: its look-ahead "
+                  f"({depth}) is too short to see what the candidates lead to. Raise "
+                  "oracle_depth (`--oracle-depth`) before reading the gap.", ""]
+    return lines
+
+
 def render_report(report: dict[str, Any], out: Path) -> str:
     """Markdown tables (pass@k, arms, scaling, lambda sweep, calibration) + PNG plots in ``out``."""
     from sva_gym.evaluate import _pyplot, _save
@@ -616,7 +644,8 @@ def render_report(report: dict[str, Any], out: Path) -> str:
         res.plot(out / "arms.png")
         lines += ["### Arms on held-out seeds", "", res.markdown(), ""]
     if "sva" in res.arms and "oracle" in res.arms:
-        lines += [f"Verifier gap (oracle - sva, pooled): {res.verifier_gap():+.2f}", ""]
+        depths = sorted({t["settings"]["oracle_depth"] for t in tasks if "settings" in t})
+        lines += verifier_gap_lines(res, depths[0] if len(depths) == 1 else None)
     if "sva" in res.arms and "base" in res.arms:
         gain = res.success_rate("sva") - res.success_rate("base")
         lines += [f"SVA - base (pooled): {gain:+.2f}", ""]

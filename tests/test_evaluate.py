@@ -154,6 +154,26 @@ def test_summary_table_and_json_round_trip(tmp_path):
     assert res.plot(tmp_path / "arms.png").stat().st_size > 0
 
 
+def test_verifier_gap_lines_warn_when_the_oracle_is_below_sva():
+    from sva_gym.bench import verifier_gap_lines
+
+    def res(sva, oracle):
+        return EvalResults(
+            EpisodeRecord(arm=arm, task="t", seed=k, success=bool(w), episode_return=0.0,
+                          length=1, decisions=1, invalid_steps=0, terminated=False,
+                          truncated=False, propose_seconds=0.0, score_seconds=0.0,
+                          choose_seconds=0.0)
+            for arm, wins in (("sva", sva), ("oracle", oracle)) for k, w in enumerate(wins))
+
+    above = verifier_gap_lines(res([1, 0, 0, 0], [1, 1, 0, 0]), 6)
+    assert above == ["Verifier gap (oracle - sva, pooled): +0.25", ""]
+    below = "\n".join(verifier_gap_lines(res([1, 1, 1, 0], [1, 0, 0, 0]), 1))
+    assert "Verifier gap (oracle - sva, pooled): -0.50" in below
+    assert "no upper bound here: its look-ahead (1 decision(s))" in below
+    assert "Raise oracle_depth (`--oracle-depth`)" in below
+    assert "(its depth)" in "\n".join(verifier_gap_lines(res([1], [0])))
+
+
 def test_pass_at_k_table_on_known_successes(tmp_path):
     class EveryFourth:  # 1 success in every 4 rollouts on the bandit
         calls = 0
@@ -510,9 +530,12 @@ def test_bench_profiles_and_q_inputs():
     assert PROFILES["quick-v7"] == replace(PROFILES["quick-v6"], num_simulations=24)
     assert PROFILES["quick-v8"] == replace(PROFILES["quick-v7"], lambda_select="paired",
                                            scale_scorers=("sva", "preference"))
-    assert PROFILES["quick"] == replace(PROFILES["quick-v8"], lambda_u_grid=(0.0, 3.0), qmodel={
+    assert PROFILES["quick-v9"] == replace(PROFILES["quick-v8"], lambda_u_grid=(0.0, 3.0), qmodel={
         **PROFILES["quick-v8"].qmodel, "bootstrap_states": True}, duel_repeats=2,
         duel_reference=True)
+    # quick: quick-v9 with the 6-decision oracle (full's too)
+    assert PROFILES["quick"] == replace(PROFILES["quick-v9"], oracle_depth=6)
+    assert PROFILES["quick-v9"].oracle_depth == 1 and PROFILES["full"].oracle_depth == 6
     assert PROFILES["quick-v8"].duel_repeats == 0 and PROFILES["full"].duel_repeats == 1
     assert "bootstrap_states" not in PROFILES["quick-v8"].qmodel
     assert PROFILES["quick-v7"].scale_scorers == ("sva",)
