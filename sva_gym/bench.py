@@ -46,7 +46,8 @@ from sva_gym.evaluate import (
 from sva_gym.rollout import Episode, success_fn
 
 __all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas", "run_suite",
-           "run_task", "search_dataset", "split_seeds", "verifier_gap_lines"]
+           "run_task", "search_dataset", "split_seeds", "task_env_and_policy",
+           "verifier_gap_lines"]
 
 # "preference": the preference scorer on pairs from every search node (the samples SVA's Q is
 # trained on), ordered by their MCTS Q-values; "preference-root": on pairs from the search
@@ -476,6 +477,11 @@ _QUICK_V7 = replace(_QUICK_V5, search_prior="uniform", num_simulations=24)
 # unchanged; on validation seeds SVA fell at N = 32 where the preference scorer held)
 _QUICK_V8 = replace(_QUICK_V7, lambda_select="paired", scale_scorers=SCALE_SCORERS)
 
+# quick-v8 with state-bootstrap members, lambda_u 3 in the sweep and the duel: the profile of
+# the runs on seeds 1400-2319 (they ran as "quick"), with the one-decision oracle
+_QUICK_V9 = replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
+                    lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True)
+
 PROFILES: dict[str, Settings] = {
     # 6 search / 4 held-out seeds per task: quick-v8 with the five networks fitted on bootstrap
     # resamples of the searched states, and lambda_u 3 in the sweep in place of 0.5 (on two
@@ -490,13 +496,9 @@ PROFILES: dict[str, Settings] = {
     # three 0.81 and six 0.88 (assembly 0.17 / 0.46 / 0.88), and over the ten held-out runs
     # the one-decision oracle was below SVA (benchmarks/results/metaworld-oracle-depth/). It
     # changes no other arm's episodes.
-    "quick": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
-                     lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True,
-                     oracle_depth=6),
-    # quick with the one-decision oracle: the profile of the runs on seeds 1400-2319 (they
-    # ran as "quick"); every other arm's episodes are the same as quick's
-    "quick-v9": replace(_QUICK_V8, qmodel={**_DEEP_Q, "bootstrap_states": True},
-                        lambda_u_grid=(0.0, 3.0), duel_repeats=2, duel_reference=True),
+    "quick": replace(_QUICK_V9, oracle_depth=6),
+    # quick with the one-decision oracle (every other arm's episodes are the same as quick's)
+    "quick-v9": _QUICK_V9,
     "quick-v8": _QUICK_V8,
     # quick-v6 with 24 simulations per decision (about 3x its search; on held-back validation
     # states its Q picked the best candidate more often than the preference scorer did; first
@@ -532,15 +534,14 @@ PROFILES: dict[str, Settings] = {
 }
 
 
-def _suite_task(spec: TaskSpec, s: Settings, log_path: str | None) -> dict[str, Any]:
+def task_env_and_policy(spec: TaskSpec) -> tuple[Callable[[], gym.Env], Any]:
+    """``(make_env, policy)`` of one suite task, as the benchmark builds them.
+
+    Scripts that play more episodes on a stored run's seeds use this, so that their seeds
+    mean the same start states and their policy the same noise model.
+    """
     from sva_gym.adapters.experts import metaworld_expert
     from sva_gym.adapters.metaworld import make_metaworld
-
-    def log(msg: str) -> None:
-        print(msg, flush=True)
-        if log_path:
-            with open(log_path, "a") as f:
-                f.write(msg + "\n")
 
     policy = metaworld_expert(spec.name, sigma=spec.sigma, chunk=spec.chunk, noise=spec.noise,
                               seed=0, bias=spec.bias, bias_weight=spec.bias_weight)
@@ -551,6 +552,17 @@ def _suite_task(spec: TaskSpec, s: Settings, log_path: str | None) -> dict[str, 
         np.random.seed(0)
         return make_metaworld(spec.name)
 
+    return make_env, policy
+
+
+def _suite_task(spec: TaskSpec, s: Settings, log_path: str | None) -> dict[str, Any]:
+    def log(msg: str) -> None:
+        print(msg, flush=True)
+        if log_path:
+            with open(log_path, "a") as f:
+                f.write(msg + "\n")
+
+    make_env, policy = task_env_and_policy(spec)
     out = run_task(make_env, policy, s, task=spec.name, log=log)
     out["spec"] = asdict(spec)
     return out

@@ -15,9 +15,7 @@ import time
 
 import numpy as np
 
-from sva_gym.adapters.experts import metaworld_expert
-from sva_gym.adapters.metaworld import make_metaworld
-from sva_gym.bench import PROFILES, SUITES
+from sva_gym.bench import PROFILES, SUITES, task_env_and_policy
 from sva_gym.evaluate import BaseArm, OracleArm, evaluate_arms
 
 SEEDS = tuple(range(590, 598))  # fresh validation seeds (590-597)
@@ -26,10 +24,8 @@ SEEDS = tuple(range(590, 598))  # fresh validation seeds (590-597)
 def main(task: str, out: str, depths: list[int]) -> None:
     s = PROFILES["quick"]
     spec = next(t for t in SUITES["metaworld"] if t.name == task)
-    policy = metaworld_expert(spec.name, sigma=spec.sigma, chunk=spec.chunk, noise=spec.noise,
-                              seed=0, bias=spec.bias, bias_weight=spec.bias_weight)
-    np.random.seed(0)  # as the bench: MT1's goal list is drawn from the global RNG
-    env = make_metaworld(spec.name)
+    make_env, policy = task_env_and_policy(spec)
+    env = make_env()
     arms = [BaseArm(policy)] + [OracleArm(policy, n=s.n, depth=d, gamma=s.gamma,
                                           name=f"oracle-d{d}") for d in depths]
     rows = {}

@@ -14,22 +14,14 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
-from sva_gym.bench import PROFILES, SUITES, split_seeds
+from sva_gym.bench import PROFILES, SUITES, split_seeds, task_env_and_policy
 from sva_gym.evaluate import BaseArm, EvalResults, OracleArm, evaluate_arms
 
 
 def task_records(task: str, start: int, depth: int) -> list:
-    from sva_gym.adapters.experts import metaworld_expert
-    from sva_gym.adapters.metaworld import make_metaworld
-
     s = PROFILES["quick"]
-    spec = next(t for t in SUITES["metaworld"] if t.name == task)
-    policy = metaworld_expert(spec.name, sigma=spec.sigma, chunk=spec.chunk, noise=spec.noise,
-                              seed=0, bias=spec.bias, bias_weight=spec.bias_weight)
-    np.random.seed(0)  # as the bench: MT1's goal list is drawn from the global RNG
-    env = make_metaworld(spec.name)
+    make_env, policy = task_env_and_policy(next(t for t in SUITES["metaworld"] if t.name == task))
+    env = make_env()
     held = split_seeds(range(start, start + 20), s.split)[1]
     t0 = time.perf_counter()
     res = evaluate_arms(env, policy, [BaseArm(policy), OracleArm(policy, n=s.n, depth=depth,
