@@ -633,7 +633,8 @@ def verifier_gap_lines(res: EvalResults, oracle_depth: int | None = None) -> lis
         depth = f"{oracle_depth} decision(s)" if oracle_depth is not None else "its depth"
         lines += [f"The oracle is below SVA, so it is no upper bound here: its look-ahead "
                   f"({depth}) is too short to see what the candidates lead to. Raise "
-                  "oracle_depth (`--oracle-depth`) before reading the gap.", ""]
+                  "oracle_depth (`sva eval --oracle-depth`, or Settings.oracle_depth) before "
+                  "reading the gap.", ""]
     return lines
 
 

@@ -170,7 +170,7 @@ def test_verifier_gap_lines_warn_when_the_oracle_is_below_sva():
     below = "\n".join(verifier_gap_lines(res([1, 1, 1, 0], [1, 0, 0, 0]), 1))
     assert "Verifier gap (oracle - sva, pooled): -0.50" in below
     assert "no upper bound here: its look-ahead (1 decision(s))" in below
-    assert "Raise oracle_depth (`--oracle-depth`)" in below
+    assert "Raise oracle_depth (`sva eval --oracle-depth`, or Settings.oracle_depth)" in below
     assert "(its depth)" in "\n".join(verifier_gap_lines(res([1], [0])))
 
 
