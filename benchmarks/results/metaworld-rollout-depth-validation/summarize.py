@@ -1,6 +1,9 @@
 """Tables of rollout_depth.py's runs and the rule of README.md.
 
-    python summarize.py OUT_DIR
+    python summarize.py OUT_DIR [RANK.jsonl]
+
+With RANK.jsonl (rank_weight.py's rows) also the rank-weight-10 Q at depth 6, paired with
+the stored arms (after checking that its base and SVA episodes are the stored run's).
 """
 import json
 import sys
@@ -83,5 +86,29 @@ def main(out: Path) -> None:
               f"(>= -0.02: {ok[2]}) -> {'adopt depth 6' if all(ok) else 'keep depth 3'}")
 
 
+def rank_rows(runs: dict, path: Path) -> None:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    tasks = sorted(r["task"] for r in rows)
+    a, pref, sva = [], [], []
+    for r in sorted(rows, key=lambda r: r["task"]):
+        e = runs[6][r["task"]]["eps"]
+        keys = [tuple(k) for k in r["keys"]]
+        for arm in ("base", "sva"):
+            if [e[arm][k] for k in keys] != r["episodes"][arm]:
+                sys.exit(f"{r['task']}: the re-run's {arm} episodes differ from the stored run's")
+        a += r["episodes"]["sva-rank10"]
+        pref += [e["preference"][k] for k in keys]
+        sva += r["episodes"]["sva"]
+        print(f"depth 6 {r['task']}: sva-rank10 {np.mean(r['episodes']['sva-rank10']):.2f}")
+    print(f"\nrank_loss_weight 10 at depth 6 over {tasks} ({len(a)} episodes; base and SVA "
+          f"episodes identical to the stored run's): {np.mean(a):.3f}")
+    for name, b in (("SVA (weight 1)", sva), ("preference", pref)):
+        m, lo, hi = paired_difference(a, b)
+        print(f"  minus {name}: {m:+.3f} [{lo:+.3f}, {hi:+.3f}]")
+
+
 if __name__ == "__main__":
     main(Path(sys.argv[1]))
+    if len(sys.argv) > 2:
+        print()
+        rank_rows(load(Path(sys.argv[1])), Path(sys.argv[2]))
