@@ -107,7 +107,9 @@ class Settings:
     calib_seeds: int = 0  # held-out seeds searched for calibration (0: skip)
     calib_decisions: int = 10
     qmodel: dict[str, Any] = field(default_factory=dict)
-    q_targets: str = "advantage"  # "q" (raw returns) or "advantage" (centred per state)
+    # "q" (raw returns), "advantage" (centred per state) or "standardised" (centred and divided
+    # by the state's spread, floored at 0.1 x the median spread)
+    q_targets: str = "advantage"
     frequency: str = "auto"  # log p term: "exact", "kde", "auto" (kde for float actions)
     # Q-model inputs: "chunk" (the raw candidate) or "centred" / "centred-first" (its offset
     # from the mean of the state's candidates, all steps / the chunk's first step; CentredQ)
@@ -272,8 +274,9 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     t0 = time.perf_counter()
     ds, out["search"] = search_dataset(env, policy, search_seeds, s, task=task)
     stage("search", t0)
-    if s.q_targets not in ("q", "advantage"):
-        raise ValueError(f"unknown q_targets {s.q_targets!r}; expected one of 'q', 'advantage'")
+    if s.q_targets not in ("q", "advantage", "standardised"):
+        raise ValueError(f"unknown q_targets {s.q_targets!r}; expected one of 'q', 'advantage', "
+                         "'standardised'")
     if s.frequency not in ("auto", "exact", "kde"):
         raise ValueError(f"unknown frequency {s.frequency!r}; expected one of 'auto', 'exact', "
                          "'kde'")
@@ -285,7 +288,9 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     def targets(d: ValueDataset) -> ValueDataset:
         if s.min_visits > 1:
             d = d.filter(lambda smp: smp.visits >= s.min_visits)
-        return advantage_targets(d) if s.q_targets == "advantage" else d
+        if s.q_targets == "q":
+            return d
+        return advantage_targets(d, standardise=s.q_targets == "standardised")
 
     q_hp = {"progress": False, **s.qmodel}
     if s.q_inputs not in ("chunk", "centred", "centred-first"):

@@ -466,8 +466,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="policy decisions the oracle rolls out after each candidate")
         sp.add_argument("--epochs", type=int, default=None, help="QModel epochs")
         qmodel_arg(sp)
-        sp.add_argument("--q-targets", default="advantage", choices=("advantage", "q"),
-                        help="train on returns centred per state (advantage) or raw (q)")
+        sp.add_argument("--q-targets", default="advantage",
+                        choices=("advantage", "standardised", "q"),
+                        help="train on returns centred per state (advantage), centred and "
+                             "divided by the state's spread (standardised) or raw (q)")
         sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),
                         help="log p term: exact-match frequency or a kernel density (auto: "
                              "kde for continuous actions)")

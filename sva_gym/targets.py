@@ -2,7 +2,8 @@
 
 Best-of-N only ever compares the candidates of one state. The helpers here
 work on that unit: :func:`state_groups` finds the candidates searched at the
-same node, :func:`advantage_targets` centres their targets on the state's mean,
+same node, :func:`advantage_targets` centres their targets on the state's mean (and
+scales them by the state's spread, if asked),
 :class:`CentredQ` gives a Q-model each candidate's offset from the state's mean
 candidate, and :func:`pairwise_accuracy` / :func:`calibration_table` measure how
 well a scorer orders a state's candidates and whether its ensemble spread
@@ -31,26 +32,44 @@ def state_groups(dataset: ValueDataset) -> list[list[int]]:
     return list(groups.values())
 
 
-def advantage_targets(dataset: ValueDataset, min_candidates: int = 2) -> ValueDataset:
+def advantage_targets(dataset: ValueDataset, min_candidates: int = 2, *,
+                      standardise: bool = False, std_floor: float = 0.1) -> ValueDataset:
     """A new dataset whose targets are centred per state: ``Q(s, a) - mean_a' Q(s, a')``.
 
     Best-of-N only compares candidates of one state, so the state value is of no
     use to it, and it dominates the variance of raw returns. States with fewer
     than ``min_candidates`` candidates are dropped.
 
+    With ``standardise=True`` each state's centred targets are also divided by
+    their spread, ``max(std_s, std_floor * median_s' std_s')``, so that every
+    state weighs about the same in a regression loss (as in a pairwise loss)
+    while the candidates keep their relative gaps. Without it, the states whose
+    returns spread widely (long rollouts, states near a contact) dominate the fit.
+    The floor keeps states whose candidates all score alike from being blown up
+    to unit spread; it is a fraction of the median spread over the dataset's states.
+
     >>> from sva_gym import Sample
     >>> ds = ValueDataset(Sample(obs=np.zeros(1), action=np.array([float(a)]), target=t)
     ...                   for a, t in ((0, 10.0), (1, 14.0)))
     >>> [s.target for s in advantage_targets(ds)]
     [-2.0, 2.0]
+    >>> [s.target for s in advantage_targets(ds, standardise=True)]
+    [-1.0, 1.0]
     """
-    out = []
+    if std_floor < 0:
+        raise ValueError(f"std_floor must be >= 0 (a fraction of the median per-state spread), "
+                         f"got {std_floor}")
     targets = dataset.targets() if len(dataset) else np.zeros(0)
-    for idx in state_groups(dataset):
-        if len(idx) < min_candidates:
-            continue
+    groups = [idx for idx in state_groups(dataset) if len(idx) >= min_candidates]
+    stds = np.array([targets[idx].std() for idx in groups]) if groups else np.zeros(0)
+    floor = std_floor * float(np.median(stds)) if len(stds) else 0.0
+    out = []
+    for idx, std in zip(groups, stds, strict=True):
         mean = float(targets[idx].mean())
-        out.extend(replace(dataset[i], target=float(targets[i] - mean)) for i in idx)
+        scale = max(float(std), floor) if standardise else 1.0
+        if scale <= 0:  # every candidate of every state scored alike: nothing to rank
+            scale = 1.0
+        out.extend(replace(dataset[i], target=float((targets[i] - mean) / scale)) for i in idx)
     return ValueDataset(out, info=dataset.info)
 
 

@@ -227,6 +227,25 @@ def test_advantage_targets_centre_each_state():
     assert [s.target for s in adv] == [-1.0, 1.0, -1.0, 1.0]  # the lone state 1 is dropped
 
 
+def test_advantage_targets_standardise_each_state_with_a_floor():
+    # state 0 spreads +-1 (std 1), state 1 +-4 (std 4), state 2 +-0.01: median std 1
+    rows = ((0, 0, 1.0), (0, 1, 3.0), (1, 0, 0.0), (1, 1, 8.0), (2, 0, 5.0), (2, 1, 5.02))
+    ds = sva_gym.ValueDataset(
+        sva_gym.Sample(obs=np.array([float(o)]), action=np.array([float(a)]), target=t, step=o)
+        for o, a, t in rows
+    )
+    got = [s.target for s in advantage_targets(ds, standardise=True, std_floor=0.1)]
+    # states 0 and 1 come out at unit spread; state 2 is divided by the floor 0.1 x 1 = 0.1
+    assert np.allclose(got, [-1.0, 1.0, -1.0, 1.0, -0.1, 0.1])
+    got = [s.target for s in advantage_targets(ds, standardise=True, std_floor=0.0)]
+    assert np.allclose(got, [-1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
+    same = sva_gym.ValueDataset(sva_gym.Sample(obs=np.zeros(1), action=np.array([float(a)]),
+                                               target=2.0) for a in (0, 1))
+    assert [s.target for s in advantage_targets(same, standardise=True)] == [0.0, 0.0]
+    with pytest.raises(ValueError, match="std_floor must be >= 0"):
+        advantage_targets(ds, standardise=True, std_floor=-1.0)
+
+
 def test_kde_log_frequency_rewards_agreement_and_matches_exact_counts():
     assert int(np.argmin(kde_log_frequency(np.array([[0.0], [0.2], [0.1], [9.0]])))) == 3
     same = kde_log_frequency(np.array([[1.0], [1.0], [1.0], [1.0]]))
