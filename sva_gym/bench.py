@@ -252,6 +252,15 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     if s.val_seeds and not (s.lambda_u_grid and s.lambda_p_grid):
         raise ValueError("the lambda sweep needs at least one value in lambda_u_grid and in "
                          "lambda_p_grid; give both, or no val_seeds (no sweep)")
+    if s.q_targets not in ("q", "advantage", "standardised"):
+        raise ValueError(f"unknown q_targets {s.q_targets!r}; expected one of 'q', 'advantage', "
+                         "'standardised'")
+    if s.frequency not in ("auto", "exact", "kde"):
+        raise ValueError(f"unknown frequency {s.frequency!r}; expected one of 'auto', 'exact', "
+                         "'kde'")
+    if s.q_inputs not in ("chunk", "centred", "centred-first"):
+        raise ValueError(f"unknown q_inputs {s.q_inputs!r}; expected one of 'chunk', 'centred', "
+                         "'centred-first'")
     env = make_env()
     search_seeds, held = split_seeds(s.seeds, s.split)
     if set(s.val_seeds) & set(held):
@@ -274,12 +283,6 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     t0 = time.perf_counter()
     ds, out["search"] = search_dataset(env, policy, search_seeds, s, task=task)
     stage("search", t0)
-    if s.q_targets not in ("q", "advantage", "standardised"):
-        raise ValueError(f"unknown q_targets {s.q_targets!r}; expected one of 'q', 'advantage', "
-                         "'standardised'")
-    if s.frequency not in ("auto", "exact", "kde"):
-        raise ValueError(f"unknown frequency {s.frequency!r}; expected one of 'auto', 'exact', "
-                         "'kde'")
     freq = s.frequency
     if freq == "auto":
         freq = "exact" if ds.info.discrete_n else "kde"
@@ -293,9 +296,6 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         return advantage_targets(d, standardise=s.q_targets == "standardised")
 
     q_hp = {"progress": False, **s.qmodel}
-    if s.q_inputs not in ("chunk", "centred", "centred-first"):
-        raise ValueError(f"unknown q_inputs {s.q_inputs!r}; expected one of 'chunk', 'centred', "
-                         "'centred-first'")
 
     def new_q() -> Any:
         if s.q_inputs == "chunk":
