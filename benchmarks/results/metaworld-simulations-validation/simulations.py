@@ -9,14 +9,16 @@ pipeline with 48 simulations per decision at both depths, on the same seeds and 
 episodes (search 600-611, evaluate 612-619 x 6 policy streams), so that every arm pairs with
 round 9's. Arms: the base policy, SVA and the value-labelled preference scorers.
 
-    OMP_NUM_THREADS=1 python simulations.py OUT_DIR [DEPTH ...]
+    OMP_NUM_THREADS=1 python simulations.py OUT_DIR [DEPTH ...] [--sims S] [--first-seed F]
 
-Writes OUT_DIR/d{DEPTH}-s48-{task}/ (results.json, report.md, log.txt), two processes at a
-time, the longest jobs first.
+Writes OUT_DIR/d{DEPTH}-s{S}-{task}/ (results.json, report.md, log.txt), two processes at a
+time, the longest jobs first. ``--first-seed F`` runs seeds F to F+19 instead of 600-619
+(search F to F+11, evaluate F+12 to F+19; round 12's replication).
 """
 
 from __future__ import annotations
 
+import argparse
 import multiprocessing as mp
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -24,25 +26,30 @@ from dataclasses import replace
 from pathlib import Path
 
 ROUND9 = Path(__file__).resolve().parent.parent / "metaworld-rollout-depth-validation"
-SIMS = 48
 ORDER = ("push-v3", "pick-place-v3", "peg-insert-side-v3", "assembly-v3")
 
 
-def one(job: tuple[int, str, str]) -> str:
+def one(job: tuple[int, int, int, str, str]) -> str:
     sys.path.insert(0, str(ROUND9))
     from rollout_depth import settings
 
     from sva_gym.bench import run_suite
 
-    depth, task, out = job
-    s = replace(settings(depth), num_simulations=SIMS)
-    run_suite("metaworld", s, f"{out}/d{depth}-s{SIMS}-{task}", tasks=[task])
-    return f"{out}/d{depth}-s{SIMS}-{task}"
+    depth, sims, first, task, out = job
+    s = replace(settings(depth), num_simulations=sims, seeds=tuple(range(first, first + 20)))
+    where = f"{out}/d{depth}-s{sims}-{task}"
+    run_suite("metaworld", s, where, tasks=[task])
+    return where
 
 
 if __name__ == "__main__":
-    out, depths = sys.argv[1], [int(d) for d in sys.argv[2:]] or [6, 3]
-    jobs = [(d, t, out) for d in depths for t in ORDER]
+    ap = argparse.ArgumentParser()
+    ap.add_argument("out")
+    ap.add_argument("depths", nargs="*", type=int, default=[6, 3])
+    ap.add_argument("--sims", type=int, default=48)
+    ap.add_argument("--first-seed", type=int, default=600)
+    a = ap.parse_args()
+    jobs = [(d, a.sims, a.first_seed, t, a.out) for d in a.depths for t in ORDER]
     with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
         for done in pool.map(one, jobs):
             print("done", done, flush=True)
