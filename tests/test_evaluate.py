@@ -576,6 +576,21 @@ def _episode(arm, seed, success, repeat=0, task="t"):
                          propose_seconds=0.0, score_seconds=0.0, choose_seconds=0.0, repeat=repeat)
 
 
+def test_plot_with_arms_at_zero_and_full_success(tmp_path):
+    # 6 of 6 and 0 of 6: the Wilson bounds sit exactly on the rate, so the bars' error
+    # lengths are 0, never a rounding-negative length that matplotlib refuses
+    from sva_gym.evaluate import EvalResults
+
+    recs = [_episode(arm, s, arm == "sva", task=t) for arm in ("sva", "base") for s in range(6)
+            for t in ("a", "b")]
+    res = EvalResults(recs)
+    rows = {(r.arm, g): r for g in ("a", None) for r in res.summary(g)}
+    assert (rows["sva", "a"].low, rows["sva", "a"].high) == sva_gym.wilson_interval(6, 6)
+    assert rows["sva", "a"].high == rows["sva", None].high == 1.0
+    assert rows["base", "a"].low == rows["base", None].low == 0.0
+    assert res.plot(tmp_path / "arms.png").stat().st_size > 0
+
+
 def test_paired_comparison_matches_episodes_by_task_seed_and_stream():
     recs = [_episode("sva", s, True, r) for s in range(3) for r in range(2)]
     recs += [_episode("base", s, s == 0 and r == 1, r) for s in range(3) for r in range(2)]

@@ -40,6 +40,13 @@ def test_wilson_interval():
     lo, hi = wilson_interval(0, 20)
     assert lo == 0.0 and 0.15 < hi < 0.17
     assert wilson_interval(20, 20)[1] == 1.0
+    # every interval holds its rate exactly, also at 0 and n where rounding put a bound a hair
+    # inside it (n = 6: the upper bound of 6/6 came out 0.9999999999999999)
+    for n in range(1, 200):
+        for k in range(n + 1):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n)
+        assert wilson_interval(n, n)[1] == 1.0 and wilson_interval(0, n)[0] == 0.0
     with pytest.raises(ValueError, match=r"successes must be in \[0, n=3\], got 4"):
         wilson_interval(4, 3)
 
