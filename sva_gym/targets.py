@@ -61,14 +61,15 @@ def advantage_targets(dataset: ValueDataset, min_candidates: int = 2, *,
                          f"got {std_floor}")
     targets = dataset.targets() if len(dataset) else np.zeros(0)
     groups = [idx for idx in state_groups(dataset) if len(idx) >= min_candidates]
-    stds = np.array([targets[idx].std() for idx in groups]) if groups else np.zeros(0)
-    floor = std_floor * float(np.median(stds)) if len(stds) else 0.0
+    scales = [1.0] * len(groups)
+    if standardise and groups:
+        stds = [float(targets[idx].std()) for idx in groups]
+        floor = std_floor * float(np.median(stds))
+        # a state whose candidates scored alike under a floor of 0 keeps scale 1: targets 0
+        scales = [max(std, floor) or 1.0 for std in stds]
     out = []
-    for idx, std in zip(groups, stds, strict=True):
+    for idx, scale in zip(groups, scales, strict=True):
         mean = float(targets[idx].mean())
-        scale = max(float(std), floor) if standardise else 1.0
-        if scale <= 0:  # the state's candidates scored alike and the floor is 0: all targets 0
-            scale = 1.0
         out.extend(replace(dataset[i], target=float((targets[i] - mean) / scale)) for i in idx)
     return ValueDataset(out, info=dataset.info)
 
