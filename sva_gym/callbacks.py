@@ -71,6 +71,9 @@ class _EnvCallbacks:
         self.guard = w.on_env_error == "fail_branch"
         self.probe = w._probe if self.guard else None
         self.timer = [0.0]
+        # where the last ``evaluate`` rollout stopped: (obs, gamma ** steps) when it ran its full
+        # length, None when the episode ended inside it (nothing to bootstrap from there)
+        self.last_tail: tuple[Any, float] | None = None
 
     def _goto(self, state: Snapshot) -> None:
         if self.at is not state:
@@ -171,7 +174,8 @@ class _EnvCallbacks:
         self._goto(state)
         w = self.w
         depth = w.rollout_depth if decisions is None else decisions
-        g, disc = 0.0, 1.0
+        g, disc, ended = 0.0, 1.0, False
+        self.last_tail = None
         if self.probe is not None:
             for _ in range(depth):
                 ex = self._execute(self._sample(obs, 1)[0])
@@ -179,18 +183,23 @@ class _EnvCallbacks:
                 disc *= w.gamma**ex.steps
                 obs = ex.obs
                 if ex.done:
+                    ended = True
                     break
         else:
-            g, obs = self._rollout(obs, depth)
+            g, obs, disc, ended = self._rollout(obs, depth)
         if self.guard and not finite_obs(obs):
             reason = "env returned a non-finite observation (NaN or inf) in a rollout"
             w.stats.add_failure(reason)
             raise BranchFailed(reason)
+        if not ended:
+            self.last_tail = (obs, disc)
         return g
 
 
-    def _rollout(self, obs: Any, depth: int) -> tuple[float, Any]:
+    def _rollout(self, obs: Any, depth: int) -> tuple[float, Any, float, bool]:
         """The rollout loop of :meth:`evaluate`, inlined: same numbers, fewer Python calls.
+
+        Returns (return, last obs, gamma ** steps, whether the episode ended).
 
         Rollouts are most of the search's env steps; with an 8 us env step the
         call layers of ``_sample`` / ``_execute`` / ``execute`` cost as much as
@@ -201,7 +210,7 @@ class _EnvCallbacks:
         nd, guard, clock = len(shape), self.guard, time.perf_counter
         one = (1, *shape)
         ndarray, isfinite, add_reduce = np.ndarray, math.isfinite, np.add.reduce
-        g, disc = 0.0, 1.0
+        g, disc, ended = 0.0, 1.0, False
         pol_t = step_t = 0.0
         calls = steps = 0
         try:
@@ -230,6 +239,7 @@ class _EnvCallbacks:
                         disc *= gamma**ex.steps
                         obs = ex.obs
                         if ex.done:
+                            ended = True
                             break
                         continue
                 t0 = clock()
@@ -255,13 +265,14 @@ class _EnvCallbacks:
                 g += disc * (0.0 + r)
                 disc *= gamma  # gamma ** 1
                 if terminated or truncated:
+                    ended = True
                     break
         finally:
             st.policy_seconds += pol_t
             st.policy_calls += calls
             st.step_seconds += step_t
             st.env_steps += steps
-        return g, obs
+        return g, obs, disc, ended
 
 
 def _ndim(x: Any) -> int:

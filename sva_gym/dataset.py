@@ -66,6 +66,11 @@ class Sample:
         instruction: the language instruction, if the env gives one.
         history: the last executed actions before the node, ``[k, *action_shape]``.
         meta: anything else, JSON-serialisable.
+        tail_discount: for each leaf rollout below the edge that ran its full length,
+            the discount from the edge to where the rollout stopped, ``[T]``
+            (``target`` = the mean over the edge's ``visits`` of returns that stop there).
+        tail_obs: the observations where those rollouts stopped, ``[T, *obs_shape]``;
+            :func:`~sva_gym.targets.bootstrap_targets` adds a learned value of them.
     """
 
     obs: np.ndarray
@@ -81,6 +86,8 @@ class Sample:
     instruction: str | None = None
     history: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    tail_discount: np.ndarray | None = None
+    tail_obs: np.ndarray | None = None
 
     def __repr__(self) -> str:
         return (

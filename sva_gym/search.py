@@ -354,6 +354,9 @@ def run_mcts(
                             break
                         tree.value[child] = leaf
                         value[child] = tree.value.item(child)
+                        tail = getattr(callbacks, "last_tail", None)
+                        if tail is not None:
+                            tree.tails[child] = tail
                     break
                 if terminal[node][a] or len(path) >= max_depth:
                     leaf = 0.0

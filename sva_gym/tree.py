@@ -28,7 +28,9 @@ class Tree:
     Shapes (``M`` = allocated nodes, ``A`` = ``max_children``):
     ``children``, ``visits``, ``q``, ``prior``, ``reward``, ``discount``,
     ``terminal``, ``failed``: ``[M, A]``; ``num_actions``, ``parent``, ``parent_action``,
-    ``depth``, ``value``: ``[M]``.
+    ``depth``, ``value``: ``[M]``. ``tails`` maps an evaluated leaf to where its rollout
+    stopped, ``(obs, gamma ** steps)``, when the rollout ran its full length (the search's
+    callbacks report it as ``last_tail``); a value model can bootstrap from there.
     """
 
     ROOT_INDEX: ClassVar[int] = 0
@@ -55,6 +57,7 @@ class Tree:
     q_min: float = np.inf
     q_max: float = -np.inf
     failures: list[tuple[int, int, str]] = field(default_factory=list)
+    tails: dict[int, tuple[Any, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.failed is None:
@@ -168,6 +171,7 @@ class Tree:
         new.num_nodes = k
         new.q_min, new.q_max = self.q_min, self.q_max
         new.failures = [(int(index[n]), a, r) for n, a, r in self.failures if index[n] >= 0]
+        new.tails = {int(index[n]): t for n, t in self.tails.items() if index[n] >= 0}
         return new
 
     def summary(self, node: int = ROOT_INDEX) -> dict[str, np.ndarray]:

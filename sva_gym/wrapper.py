@@ -421,6 +421,19 @@ class SearchWrapper(gym.Wrapper):
             failed_at[n] = failed_at.get(n, 0) + 1
         episode, step, seed, task = self.episode, self._steps, self._seed, self.task
         observations, candidates = tree.observations, tree.candidates
+        # every full-length leaf rollout, credited to each edge above its leaf with the
+        # discount from that edge down to where the rollout stopped
+        edge_tails: dict[tuple[int, int], list[tuple[float, Any]]] = {}
+        if tree.tails:
+            parent, parent_action = tree.parent.tolist(), tree.parent_action.tolist()
+            discount = tree.discount[:m].tolist()
+            for leaf, (obs_t, disc) in tree.tails.items():
+                d, cur = float(disc), leaf
+                while cur != Tree.ROOT_INDEX:
+                    p, pa = parent[cur], parent_action[cur]
+                    d *= discount[p][pa]
+                    edge_tails.setdefault((p, pa), []).append((d, obs_t))
+                    cur = p
         for node, a in edges:
             cand = np.asarray(candidates[node][a])
             meta = {"root": node == Tree.ROOT_INDEX, "terminal": terminal[node][a]}
@@ -441,6 +454,7 @@ class SearchWrapper(gym.Wrapper):
                     instruction=instruction,
                     history=history_of(node, cand.shape),
                     meta=meta,
+                    **_tail_fields(edge_tails.get((node, a)), tree.tails, np.shape(observations[node])),
                 )
             )
         return out
@@ -458,6 +472,17 @@ class SearchWrapper(gym.Wrapper):
         """Run one searched episode per seed; see :func:`collect`."""
         return collect(self, seeds, max_decisions=max_decisions, success=success, out=out,
                        progress=progress)
+
+
+def _tail_fields(found: list[tuple[float, Any]] | None, any_tails: dict,
+                 obs_shape: tuple[int, ...]) -> dict[str, Any]:
+    """A sample's ``tail_discount`` / ``tail_obs``; none at all when the search recorded no tails."""
+    if not any_tails:
+        return {}
+    if not found:
+        return {"tail_discount": np.zeros(0), "tail_obs": np.zeros((0, *obs_shape))}
+    return {"tail_discount": np.array([d for d, _ in found], np.float64),
+            "tail_obs": np.stack([np.asarray(o) for _, o in found])}
 
 
 def _search_episode(wrapper: SearchWrapper, ep: Episode, max_decisions: int | None = None,
