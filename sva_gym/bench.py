@@ -110,6 +110,10 @@ class Settings:
     # "q" (raw returns), "advantage" (centred per state) or "standardised" (centred and divided
     # by the state's spread, floored at 0.1 x the median spread)
     q_targets: str = "advantage"
+    # > 0: first add a learned state value of where each rollout stopped to the targets, the
+    # value fitted this many times (sva_gym.bootstrap.bootstrap_targets; SVA's Q and the
+    # no-MCTS ablation's, not the preference scorers'); 0: the MCTS returns as they are
+    q_bootstrap: int = 0
     frequency: str = "auto"  # log p term: "exact", "kde", "auto" (kde for float actions)
     # Q-model inputs: "chunk" (the raw candidate) or "centred" / "centred-first" (its offset
     # from the mean of the state's candidates, all steps / the chunk's first step; CentredQ)
@@ -231,6 +235,7 @@ def choose_lambdas(rows: list[dict], results: EvalResults, *, rule: str = "best"
 def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task: str = "",
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """The whole pipeline on one env and policy; returns a JSON-able dict of every result."""
+    from sva_gym.bootstrap import bootstrap_targets
     from sva_gym.preference import PreferenceScorer
     from sva_gym.qmodel import QModel
 
@@ -255,6 +260,9 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     if s.q_targets not in ("q", "advantage", "standardised"):
         raise ValueError(f"unknown q_targets {s.q_targets!r}; expected one of 'q', 'advantage', "
                          "'standardised'")
+    if not isinstance(s.q_bootstrap, int) or isinstance(s.q_bootstrap, bool) or s.q_bootstrap < 0:
+        raise ValueError(f"q_bootstrap must be an integer >= 0 (fits of the state value; 0: off), "
+                         f"got {s.q_bootstrap!r}")
     if s.frequency not in ("auto", "exact", "kde"):
         raise ValueError(f"unknown frequency {s.frequency!r}; expected one of 'auto', 'exact', "
                          "'kde'")
@@ -288,7 +296,17 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         freq = "exact" if ds.info.discrete_n else "kde"
     out["frequency_used"] = freq
 
-    def targets(d: ValueDataset) -> ValueDataset:
+    def targets(d: ValueDataset, report: str | None = None) -> ValueDataset:
+        if s.q_bootstrap:
+            before = d.targets()
+            d, _ = bootstrap_targets(d, iterations=s.q_bootstrap)
+            if report:
+                corr = d.targets() - before
+                out[report] = {"iterations": s.q_bootstrap, "samples": len(d),
+                               "with_tails": sum(1 for x in d if x.tail_discount is not None
+                                                 and len(x.tail_discount)),
+                               "mean_correction": round(float(corr.mean()), 6),
+                               "std_correction": round(float(corr.std()), 6)}
         if s.min_visits > 1:
             d = d.filter(lambda smp: smp.visits >= s.min_visits)
         if s.q_targets == "q":
@@ -303,7 +321,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         return CentredQ(QModel(**q_hp), first_step=s.q_inputs == "centred-first")
 
     t0 = time.perf_counter()
-    q = new_q().fit(targets(ds))
+    q = new_q().fit(targets(ds, "q_bootstrap"))
     stage("fit_q", t0)
     models: dict[str, Any] = {"sva": q}
     if "no-mcts" in s.arms:
@@ -314,7 +332,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
             gamma=s.gamma, max_decisions=s.max_decisions, step_budget=out["search"]["env_steps"],
             task=task)
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
-        models["no-mcts"] = new_q().fit(targets(ds_mc))
+        models["no-mcts"] = new_q().fit(targets(ds_mc, "no_mcts_q_bootstrap"))
         stage("no_mcts_data_and_fit", t0)
     scaled_preference = (bool(s.scale_ns) and "preference" in s.scale_scorers) or \
         s.duel_repeats > 0

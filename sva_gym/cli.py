@@ -219,7 +219,7 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
         max_decisions=args.max_decisions, n=args.n, lambda_u=args.lambda_u,
         lambda_p=args.lambda_p, lambda_select=args.lambda_select,
         oracle_depth=args.oracle_depth, qmodel=hp,
-        q_targets=args.q_targets, frequency=args.frequency,
+        q_targets=args.q_targets, q_bootstrap=args.q_bootstrap, frequency=args.frequency,
         stop_on_success=not args.no_stop_on_success, success=args.success, **fixed,
     )
 
@@ -470,6 +470,9 @@ def _parser() -> argparse.ArgumentParser:
                         choices=("advantage", "standardised", "q"),
                         help="train on returns centred per state (advantage), centred and "
                              "divided by the state's spread (standardised) or raw (q)")
+        sp.add_argument("--q-bootstrap", type=int, default=0, metavar="K",
+                        help="add a learned state value of where each search rollout stopped "
+                             "to the Q targets, fitted K times (sva_gym.bootstrap; 0: off)")
         sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),
                         help="log p term: exact-match frequency or a kernel density (auto: "
                              "kde for continuous actions)")

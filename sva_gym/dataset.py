@@ -16,7 +16,9 @@ the manifest and in each shard's schema metadata), ``target`` (double), ``visits
 (int32), ``prior`` (double), ``depth`` (int32), ``episode`` (int64), ``step``
 (int32), ``seed`` (int64, null if unknown), ``task`` (string), ``instruction``
 (string, null if none), ``history`` (``list<double>``, the last ``history_len``
-executed actions, flattened), ``history_len`` (int32), ``meta`` (JSON string).
+executed actions, flattened), ``history_len`` (int32), ``meta`` (JSON string),
+``tail_discount`` and ``tail_obs`` (``list<double>``, null where the search recorded no
+rollout ends; shards without these columns read as null).
 Files starting with ``_`` or ``.`` are ignored by Parquet readers, so
 ``pandas.read_parquet("data/")`` or ``datasets.load_dataset("parquet",
 data_files="data/*.parquet")`` open it without sva-gym.
@@ -205,6 +207,8 @@ class ValueDataset(Sequence[Sample]):
                 raise _shape_error("observation", info.obs_shape, obs_shape, i)
             elif act_shape != info.action_shape:
                 raise _shape_error("action", info.action_shape, act_shape, i)
+            if s.tail_discount is not None or s.tail_obs is not None:
+                _check_tails(s, i, obs_shape)
         self.info = info
         self._samples.extend(new)
 
@@ -422,6 +426,20 @@ class DatasetWriter:
         return path
 
 
+def _check_tails(s: Sample, i: int, obs_shape: tuple[int, ...]) -> None:
+    d, o = s.tail_discount, s.tail_obs
+    if d is None or o is None:
+        raise DatasetError(f"sample {i} has tail_discount or tail_obs but not both; give both "
+                           "(the discounts [T] and the observations [T, *obs_shape]) or neither")
+    d_shape, o_shape = np.shape(d), tuple(np.shape(o))
+    if len(d_shape) != 1 or o_shape != (d_shape[0], *obs_shape):
+        raise DatasetError(f"sample {i}: tail_discount has shape {d_shape} and tail_obs "
+                           f"{o_shape}; expected [T] and [T, {', '.join(map(str, obs_shape))}]")
+    if not (np.isfinite(np.asarray(d, np.float64)).all()
+            and np.isfinite(np.asarray(o, np.float64)).all()):
+        raise DatasetError(f"sample {i} has non-finite tail_discount or tail_obs values")
+
+
 def _table_from_samples(samples: Sequence[Sample], info: DatasetInfo):
     import pyarrow as pa
 
@@ -444,6 +462,11 @@ def _table_from_samples(samples: Sequence[Sample], info: DatasetInfo):
         "history": pa.array([flat(h) for h in hist], pa.list_(pa.float64())),
         "history_len": pa.array([len(h) for h in hist], pa.int32()),
         "meta": pa.array([json.dumps(s.meta, sort_keys=True) for s in samples], pa.string()),
+        # where the rollouts below the edge stopped (null: not recorded), see Sample
+        "tail_discount": pa.array([None if s.tail_discount is None else flat(s.tail_discount)
+                                   for s in samples], pa.list_(pa.float64())),
+        "tail_obs": pa.array([None if s.tail_discount is None else flat(s.tail_obs)
+                              for s in samples], pa.list_(pa.float64())),
     }
     meta = {b"sva_gym": json.dumps({"version": FORMAT_VERSION, **info.to_json()}).encode()}
     return pa.table(cols).replace_schema_metadata(meta)
@@ -451,9 +474,16 @@ def _table_from_samples(samples: Sequence[Sample], info: DatasetInfo):
 
 def _samples_from_table(table, info: DatasetInfo) -> list[Sample]:
     d = table.to_pydict()
+    none = [None] * table.num_rows  # shards written before the tail columns existed
+    tail_d, tail_o = d.get("tail_discount", none), d.get("tail_obs", none)
     out = []
     for i in range(table.num_rows):
         k = d["history_len"][i]
+        tails = {}
+        if tail_d[i] is not None:
+            td = np.array(tail_d[i], np.float64)
+            tails = {"tail_discount": td,
+                     "tail_obs": np.array(tail_o[i], np.float64).reshape((len(td), *info.obs_shape))}
         out.append(
             Sample(
                 obs=np.array(d["obs"][i], np.float64).reshape(info.obs_shape),
@@ -469,6 +499,7 @@ def _samples_from_table(table, info: DatasetInfo) -> list[Sample]:
                 instruction=d["instruction"][i],
                 history=np.array(d["history"][i], np.float64).reshape((k, *info.action_shape)),
                 meta=json.loads(d["meta"][i]),
+                **tails,
             )
         )
     return out

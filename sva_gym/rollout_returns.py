@@ -25,6 +25,14 @@ __all__ = ["collect_rollout_returns"]
 def _rollout_return(env: gym.Env, policy: Any, first: np.ndarray, depth: int, gamma: float,
                     action_ndim: int) -> tuple[float, int, bool]:
     """Execute ``first`` then ``depth`` policy decisions; ``(discounted return, steps, success)``."""
+    g, steps, success, _ = _rollout(env, policy, first, depth, gamma, action_ndim)
+    return g, steps, success
+
+
+def _rollout(env: gym.Env, policy: Any, first: np.ndarray, depth: int, gamma: float,
+             action_ndim: int) -> tuple[float, int, bool, tuple[Any, float] | None]:
+    """:func:`_rollout_return`, plus where it stopped: ``(obs, gamma ** steps)``, or ``None``
+    when the episode ended inside it."""
     ex = execute(env, first, action_ndim=action_ndim, gamma=gamma)
     g, disc, steps, success = ex.reward, gamma**ex.steps, ex.steps, ex.success
     obs, done = ex.obs, ex.done
@@ -38,7 +46,7 @@ def _rollout_return(env: gym.Env, policy: Any, first: np.ndarray, depth: int, ga
         steps += ex.steps
         success = success or ex.success
         obs, done = ex.obs, ex.done
-    return g, steps, success
+    return g, steps, success, None if done else (obs, disc)
 
 
 def collect_rollout_returns(
@@ -65,7 +73,8 @@ def collect_rollout_returns(
     episode goes on with the best of them. With ``step_budget`` the collection
     stops once that many env steps are spent (pass the MCTS run's ``env_steps``
     for an equal simulator budget); the seeds are cycled if they run out first.
-    Returns ``(dataset, env_steps)``.
+    Each sample records where its full-length rollouts stopped (``tail_discount``,
+    ``tail_obs``), as the search's do. Returns ``(dataset, env_steps)``.
     """
     env = make_env if isinstance(make_env, gym.Env) else make_env()
     action_shape, discrete_n = candidate_layout(env.action_space)
@@ -89,18 +98,25 @@ def collect_rollout_returns(
                                   action_shape)
             root = snapshot(env)
             sums, counts = np.zeros(len(cands)), np.zeros(len(cands), int)
+            ends: list[list[tuple[Any, float]]] = [[] for _ in cands]
             for r in range(rollouts_per_decision):
                 i = r % len(cands)
-                g, steps, _ = _rollout_return(env, policy, cands[i], rollout_depth, gamma, ndim)
+                g, steps, _, end = _rollout(env, policy, cands[i], rollout_depth, gamma, ndim)
                 steps_total += steps
                 sums[i] += g
                 counts[i] += 1
+                if end is not None:
+                    ends[i].append(end)
                 restore(env, root)
             means = np.where(counts > 0, sums / np.maximum(counts, 1), -np.inf)
+            o = np.asarray(obs)
             for i in np.flatnonzero(counts):
-                ds.append(Sample(obs=np.asarray(obs), action=np.asarray(cands[i]),
+                ds.append(Sample(obs=o, action=np.asarray(cands[i]),
                                  target=float(means[i]), visits=int(counts[i]), episode=ep,
-                                 step=decisions, seed=int(s), task=task))
+                                 step=decisions, seed=int(s), task=task,
+                                 tail_discount=np.array([d for _, d in ends[i]], np.float64),
+                                 tail_obs=(np.stack([np.asarray(e) for e, _ in ends[i]]) if ends[i]
+                                           else np.zeros((0, *o.shape)))))
             ex = execute(env, cands[int(np.argmax(means))], action_ndim=ndim)
             steps_total += ex.steps
             obs, done, success = ex.obs, ex.done, success or ex.success

@@ -174,6 +174,28 @@ class Tree:
         new.tails = {int(index[n]): t for n, t in self.tails.items() if index[n] >= 0}
         return new
 
+    def edge_tails(self) -> dict[tuple[int, int], list[tuple[float, Any]]]:
+        """Every recorded rollout end, credited to each edge above its leaf.
+
+        ``{(node, action): [(discount, obs), ...]}``: ``discount`` runs from the
+        edge down to where the rollout stopped (the edges' discounts on the path,
+        times the rollout's own), so an edge's Q-value plus
+        ``sum(discount * V(obs)) / visits`` bootstraps its returns with a value ``V``.
+        """
+        out: dict[tuple[int, int], list[tuple[float, Any]]] = {}
+        if not self.tails:
+            return out
+        parent, parent_action = self.parent.tolist(), self.parent_action.tolist()
+        discount = self.discount[: self.num_nodes].tolist()
+        for leaf, (obs, disc) in sorted(self.tails.items()):
+            d, cur = float(disc), leaf
+            while cur != self.ROOT_INDEX:
+                p, pa = parent[cur], parent_action[cur]
+                d *= discount[p][pa]
+                out.setdefault((p, pa), []).append((d, obs))
+                cur = p
+        return out
+
     def summary(self, node: int = ROOT_INDEX) -> dict[str, np.ndarray]:
         """Visits, Q-values and priors of the edges of ``node`` (each ``[A']``)."""
         n = int(self.num_actions[node])

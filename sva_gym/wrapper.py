@@ -421,19 +421,7 @@ class SearchWrapper(gym.Wrapper):
             failed_at[n] = failed_at.get(n, 0) + 1
         episode, step, seed, task = self.episode, self._steps, self._seed, self.task
         observations, candidates = tree.observations, tree.candidates
-        # every full-length leaf rollout, credited to each edge above its leaf with the
-        # discount from that edge down to where the rollout stopped
-        edge_tails: dict[tuple[int, int], list[tuple[float, Any]]] = {}
-        if tree.tails:
-            parent, parent_action = tree.parent.tolist(), tree.parent_action.tolist()
-            discount = tree.discount[:m].tolist()
-            for leaf, (obs_t, disc) in tree.tails.items():
-                d, cur = float(disc), leaf
-                while cur != Tree.ROOT_INDEX:
-                    p, pa = parent[cur], parent_action[cur]
-                    d *= discount[p][pa]
-                    edge_tails.setdefault((p, pa), []).append((d, obs_t))
-                    cur = p
+        edge_tails = tree.edge_tails()
         for node, a in edges:
             cand = np.asarray(candidates[node][a])
             meta = {"root": node == Tree.ROOT_INDEX, "terminal": terminal[node][a]}

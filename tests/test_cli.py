@@ -86,3 +86,14 @@ def test_search_takes_the_prior_and_the_rollout_horizon(tmp_path, monkeypatch):
     # CartPole's 2 actions as edges: a uniform prior gives each edge of a node 1 / (its edges)
     assert set(np.round(ds.column("prior"), 6)) <= {0.5, 1.0}
     assert ds.column("depth").max() <= 2  # the tree grows at most rollout_depth + 1 edges deep
+
+
+def test_q_bootstrap_flag_reaches_the_pipeline_settings():
+    from sva_gym.cli import _parser, _pipeline_settings
+
+    args = _parser().parse_args(["eval", "--env", "CartPole-v1", "--policy", "x:y", "--out", "o",
+                                 "--seeds", "0:5", "--q-bootstrap", "3"])
+    assert _pipeline_settings(args).q_bootstrap == 3
+    args = _parser().parse_args(["eval", "--env", "CartPole-v1", "--policy", "x:y", "--out", "o",
+                                 "--seeds", "0:5"])
+    assert _pipeline_settings(args).q_bootstrap == 0

@@ -423,6 +423,26 @@ def test_run_task_rejects_held_out_validation_seeds():
         run_task(CorridorEnv, Uniform(2), Settings(q_targets="z"))
 
 
+def test_run_task_bootstraps_the_q_targets_of_sva_and_the_no_mcts_ablation():
+    from sva_gym.bench import search_dataset
+    from sva_gym.bootstrap import bootstrap_targets
+
+    s = Settings(seeds=(0, 1, 2, 3, 4), num_candidates=2, num_simulations=6, rollout_depth=2,
+                 arms=("sva", "no-mcts"), n=2, qmodel={"epochs": 2}, q_bootstrap=2)
+    env = lambda: CorridorEnv(length=6, max_steps=30)  # noqa: E731
+    out = run_task(env, Uniform(2), s, task="corridor", log=lambda m: None)
+    ds, _ = search_dataset(env(), Uniform(2), out["search_seeds"], s, task="corridor")
+    boot, _ = bootstrap_targets(ds, iterations=2)
+    corr = boot.targets() - ds.targets()
+    rep = out["q_bootstrap"]
+    assert rep["iterations"] == 2 and rep["samples"] == len(ds) and rep["with_tails"] > 0
+    assert rep["mean_correction"] == round(float(corr.mean()), 6) != 0.0
+    assert out["no_mcts_q_bootstrap"]["with_tails"] > 0
+    assert {e["arm"] for e in out["episodes"]} == {"sva", "no-mcts"}
+    with pytest.raises(ValueError, match="q_bootstrap must be an integer >= 0"):
+        run_task(CorridorEnv, Uniform(2), Settings(q_bootstrap=-1))
+
+
 # ---------------------------------------------------------------- CLI smoke (CartPole)
 
 CARTPOLE = ["--env", "CartPole-v1", "--env-kwargs", '{"max_episode_steps": 20}',
