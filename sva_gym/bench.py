@@ -152,7 +152,8 @@ def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings,
     w = SearchWrapper(env, policy, num_candidates=s.num_candidates,
                       num_simulations=s.num_simulations, rollout_depth=s.rollout_depth,
                       rollout_horizon=s.rollout_horizon, prior=s.search_prior, gamma=s.gamma,
-                      c_puct=s.c_puct, dataset=ds, task=task or None)
+                      c_puct=s.c_puct, dataset=ds, task=task or None,
+                      record_tails=s.q_bootstrap > 0)
     t0, wins = time.perf_counter(), 0
     limit = max_decisions if max_decisions is not None else s.max_decisions
     is_success = success_fn(s.success)
@@ -330,7 +331,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
             env, policy, search_seeds, num_candidates=s.num_candidates,
             rollouts_per_decision=s.num_simulations, rollout_depth=s.rollout_depth,
             gamma=s.gamma, max_decisions=s.max_decisions, step_budget=out["search"]["env_steps"],
-            task=task)
+            task=task, record_tails=s.q_bootstrap > 0)
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
         models["no-mcts"] = new_q().fit(targets(ds_mc, "no_mcts_q_bootstrap"))
         stage("no_mcts_data_and_fit", t0)

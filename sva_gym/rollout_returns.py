@@ -62,6 +62,7 @@ def collect_rollout_returns(
     stop_on_success: bool = False,
     step_budget: int | None = None,
     task: str = "",
+    record_tails: bool = False,
 ) -> tuple[ValueDataset, int]:
     """The "without MCTS" dataset: plain policy-rollout returns as Q targets.
 
@@ -73,8 +74,9 @@ def collect_rollout_returns(
     episode goes on with the best of them. With ``step_budget`` the collection
     stops once that many env steps are spent (pass the MCTS run's ``env_steps``
     for an equal simulator budget); the seeds are cycled if they run out first.
-    Each sample records where its full-length rollouts stopped (``tail_discount``,
-    ``tail_obs``), as the search's do. Returns ``(dataset, env_steps)``.
+    With ``record_tails`` each sample also records where its full-length rollouts
+    stopped (``tail_discount``, ``tail_obs``), as the search's can. Returns
+    ``(dataset, env_steps)``.
     """
     env = make_env if isinstance(make_env, gym.Env) else make_env()
     action_shape, discrete_n = candidate_layout(env.action_space)
@@ -111,12 +113,14 @@ def collect_rollout_returns(
             means = np.where(counts > 0, sums / np.maximum(counts, 1), -np.inf)
             o = np.asarray(obs)
             for i in np.flatnonzero(counts):
+                tails = {}
+                if record_tails:
+                    tails = {"tail_discount": np.array([d for _, d in ends[i]], np.float64),
+                             "tail_obs": (np.array([e for e, _ in ends[i]]) if ends[i]
+                                          else np.zeros((0, *o.shape)))}
                 ds.append(Sample(obs=o, action=np.asarray(cands[i]),
                                  target=float(means[i]), visits=int(counts[i]), episode=ep,
-                                 step=decisions, seed=int(s), task=task,
-                                 tail_discount=np.array([d for _, d in ends[i]], np.float64),
-                                 tail_obs=(np.stack([np.asarray(e) for e, _ in ends[i]]) if ends[i]
-                                           else np.zeros((0, *o.shape)))))
+                                 step=decisions, seed=int(s), task=task, **tails))
             ex = execute(env, cands[int(np.argmax(means))], action_ndim=ndim)
             steps_total += ex.steps
             obs, done, success = ex.obs, ex.done, success or ex.success

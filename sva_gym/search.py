@@ -6,7 +6,10 @@ The search knows nothing about Gymnasium: it calls three callbacks,
 * ``transition(state, candidate) -> Transition`` to execute one edge,
 * ``evaluate(state, obs) -> float`` for the leaf's rollout return,
 
-so it can be tested on a bandit with no env at all.
+so it can be tested on a bandit with no env at all. Callbacks that also set
+``last_tail = (obs, discount)`` in ``evaluate`` (where a full-length rollout
+stopped; ``None`` when the episode ended in it) get it kept in ``tree.tails``
+for the new leaf, for value bootstrapping (:mod:`sva_gym.bootstrap`).
 :class:`~sva_gym.wrapper.SearchWrapper` supplies the env-backed callbacks.
 
 A callback may raise :class:`BranchFailed` when the simulator fails on a branch

@@ -148,6 +148,10 @@ class SearchWrapper(gym.Wrapper):
             the failure is counted in ``stats`` and in the samples' ``meta``) or
             ``"raise"`` (the search raises :class:`~sva_gym.EnvError`; env
             exceptions propagate). Either way the env is restored.
+        record_tails: also store, in each sample, where the full-length rollouts below
+            its edge stopped (``Sample.tail_discount`` / ``tail_obs``), for
+            :func:`~sva_gym.bootstrap.bootstrap_targets`. Off by default: it about
+            doubles a dataset's size with vector observations.
     """
 
     def __init__(
@@ -171,8 +175,10 @@ class SearchWrapper(gym.Wrapper):
         task: str | None = None,
         instruction: str | None = None,
         on_env_error: str = "fail_branch",
+        record_tails: bool = False,
     ):
         super().__init__(env)
+        self.record_tails = bool(record_tails)
         check_policy(policy)
         for name, value, low in (
             ("num_candidates", num_candidates, 1),
@@ -421,7 +427,8 @@ class SearchWrapper(gym.Wrapper):
             failed_at[n] = failed_at.get(n, 0) + 1
         episode, step, seed, task = self.episode, self._steps, self._seed, self.task
         observations, candidates = tree.observations, tree.candidates
-        edge_tails = tree.edge_tails()
+        ends = tree.tails if self.record_tails else {}
+        edge_tails = tree.edge_tails() if ends else {}
         for node, a in edges:
             cand = np.asarray(candidates[node][a])
             meta = {"root": node == Tree.ROOT_INDEX, "terminal": terminal[node][a]}
@@ -442,7 +449,7 @@ class SearchWrapper(gym.Wrapper):
                     instruction=instruction,
                     history=history_of(node, cand.shape),
                     meta=meta,
-                    **_tail_fields(edge_tails.get((node, a)), tree.tails, np.shape(observations[node])),
+                    **_tail_fields(edge_tails.get((node, a)), ends, np.shape(observations[node])),
                 )
             )
         return out
@@ -469,8 +476,8 @@ def _tail_fields(found: list[tuple[float, Any]] | None, any_tails: dict,
         return {}
     if not found:
         return {"tail_discount": np.zeros(0), "tail_obs": np.zeros((0, *obs_shape))}
-    return {"tail_discount": np.array([d for d, _ in found], np.float64),
-            "tail_obs": np.stack([np.asarray(o) for _, o in found])}
+    discounts, obs = zip(*found, strict=True)
+    return {"tail_discount": np.array(discounts, np.float64), "tail_obs": np.array(obs)}
 
 
 def _search_episode(wrapper: SearchWrapper, ep: Episode, max_decisions: int | None = None,

@@ -15,13 +15,13 @@ class AlwaysRight:
         return np.ones(n, np.int64)
 
 
-def _chain_search(max_steps: int) -> ValueDataset:
+def _chain_search(max_steps: int, record: bool = True) -> ValueDataset:
     # one candidate per node (every sample is "right"), so the tree is a chain: simulation k
     # adds the node at position k and rolls it out 2 steps to the right
     ds = ValueDataset()
     env = sva_gym.SearchWrapper(CorridorEnv(length=20, max_steps=max_steps), AlwaysRight(),
                                 num_candidates=2, num_simulations=3, rollout_depth=2, gamma=0.9,
-                                dataset=ds)
+                                dataset=ds, record_tails=record)
     env.reset(seed=0)
     env.search()
     return ds
@@ -50,6 +50,12 @@ def test_a_rollout_cut_off_by_the_episode_end_records_no_tail():
     np.testing.assert_array_equal(root.tail_obs, np.array([[3], [4]], np.float32) / 20)
     deepest = next(s for s in ds if s.depth == 2)
     assert deepest.tail_discount.shape == (0,) and deepest.tail_obs.shape == (0, 1)
+
+
+def test_tails_are_kept_only_when_asked_for():
+    ds = _chain_search(max_steps=50, record=False)
+    assert len(ds) == 3 and all(s.tail_discount is None and s.tail_obs is None for s in ds)
+    assert [s.target for s in ds] == [s.target for s in _chain_search(max_steps=50)]
 
 
 def test_tails_round_trip_through_a_saved_dataset(tmp_path):

@@ -64,7 +64,9 @@ def one(job: tuple[int, str]) -> dict:
     from sva_gym.qmodel import QModel
 
     first, task = job
-    s = replace(settings(3), seeds=tuple(range(first, first + 20)))
+    # q_bootstrap > 0 only makes search_dataset record the rollout ends (record_tails, opt-in
+    # since after these rounds ran; the search is the same); the fits below are the script's
+    s = replace(settings(3), seeds=tuple(range(first, first + 20)), q_bootstrap=3)
     spec = next(t for t in SUITES["metaworld"] if t.name == task)
     make_env, policy = task_env_and_policy(spec)
     env = make_env()
