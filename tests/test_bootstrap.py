@@ -151,3 +151,20 @@ def test_state_value_fits_a_line_and_checks_its_inputs():
         StateValue().fit(x, np.zeros(3))
     with pytest.raises(ValueError, match="epochs must be >= 1"):
         StateValue(epochs=0)
+
+
+def test_plain_rollout_returns_record_their_ends_when_asked():
+    from sva_gym.evaluate import collect_rollout_returns
+
+    kw = dict(num_candidates=2, rollouts_per_decision=4, rollout_depth=2, gamma=0.9,
+              max_decisions=1)
+    ds, _ = collect_rollout_returns(CorridorEnv(length=20, max_steps=50), AlwaysRight(), [0],
+                                    record_tails=True, **kw)
+    assert len(ds) == 2  # two candidates ("right" both), 2 rollouts each
+    for s in ds:  # each rollout: the candidate, then 2 decisions, 3 cells to the right
+        assert s.visits == 2
+        np.testing.assert_allclose(s.tail_discount, [0.9**3] * 2, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(s.tail_obs, np.full((2, 1), 3 / 20, np.float32))
+    plain, _ = collect_rollout_returns(CorridorEnv(length=20, max_steps=50), AlwaysRight(), [0], **kw)
+    assert [x.tail_discount for x in plain] == [None, None]
+    assert [x.target for x in plain] == [x.target for x in ds]
