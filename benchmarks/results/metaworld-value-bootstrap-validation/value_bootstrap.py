@@ -28,6 +28,7 @@ import json
 import multiprocessing as mp
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -38,9 +39,11 @@ sys.path.insert(0, str(ROUND9))
 
 ORDER = ("push-v3", "pick-place-v3", "peg-insert-side-v3", "assembly-v3")
 DRAWS = {600: True, 640: False}  # first seed -> checked against round 9's stored run
+# SVA's Q arms: (name, fitted on the bootstrapped targets?, QModel settings over quick's)
+VARIANTS = (("sva", False, {}), ("sva-boot", True, {}))
 
 
-def one(job: tuple[int, str]) -> dict:
+def one(job: tuple[int, str], draws: dict = DRAWS, variants: tuple = VARIANTS) -> dict:
     from rollout_depth import settings
 
     from sva_gym.bench import SUITES, search_dataset, split_seeds, task_env_and_policy
@@ -60,7 +63,7 @@ def one(job: tuple[int, str]) -> dict:
     t0 = time.perf_counter()
     ds, st = search_dataset(env, policy, search_seeds, s, task=task)
     stored = None
-    if DRAWS[first]:
+    if draws[first]:
         stored = json.loads((ROUND9 / f"d3-{task}" / "results.json").read_text())["tasks"][0]
         if (st["samples"], st["env_steps"]) != (stored["search"]["samples"],
                                                 stored["search"]["env_steps"]):
@@ -72,9 +75,9 @@ def one(job: tuple[int, str]) -> dict:
     boot, _ = bootstrap_targets(ds, iterations=3)
     boot_s = time.perf_counter() - t1
     arms = [BaseArm(policy)]
-    for name, data in (("sva", ds), ("sva-boot", boot)):
-        q = QModel(**{"progress": False, **s.qmodel})
-        q.fit(advantage_targets(data))
+    for name, bootstrapped, extra in variants:
+        q = QModel(**{"progress": False, **s.qmodel, **extra})
+        q.fit(advantage_targets(boot if bootstrapped else ds))
         arms.append(BestOfNArm(policy, q, n=s.n, lambda_u=0.0, lambda_p=0.0, frequency="kde",
                                name=name))
     seed = q.config.seed
@@ -101,13 +104,17 @@ def one(job: tuple[int, str]) -> dict:
             "seconds": round(time.perf_counter() - t0), "episodes": eps}
 
 
-if __name__ == "__main__":
-    out, draws = sys.argv[1], [int(d) for d in sys.argv[2:]] or list(DRAWS)
+def main(job: Callable[[tuple[int, str]], dict], default_draws: dict) -> None:
+    out, draws = sys.argv[1], [int(d) for d in sys.argv[2:]] or list(default_draws)
     jobs = [(d, t) for d in draws for t in ORDER]
     with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
-        for row in pool.map(one, jobs):
+        for row in pool.map(job, jobs):
             rates = {a: round(sum(v.values()) / len(v), 3) for a, v in row["episodes"].items()}
             print(row["draw"], row["task"], rates, row["same_as_stored"], row["seconds"], "s",
                   flush=True)
             with open(out, "a") as f:
                 f.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main(one, DRAWS)
