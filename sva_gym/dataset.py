@@ -426,6 +426,15 @@ class DatasetWriter:
         return path
 
 
+def tail_fields(found: list[tuple[float, Any]] | None, obs_shape: tuple[int, ...]) -> dict[str, Any]:
+    """``tail_discount`` / ``tail_obs`` keyword arguments of a :class:`Sample` from its
+    rollout ends ``[(discount, obs), ...]`` (``None`` or empty: none ended at full length)."""
+    if not found:
+        return {"tail_discount": np.zeros(0), "tail_obs": np.zeros((0, *obs_shape))}
+    discounts, obs = zip(*found, strict=True)
+    return {"tail_discount": np.array(discounts, np.float64), "tail_obs": np.array(obs)}
+
+
 def _check_tails(s: Sample, i: int, obs_shape: tuple[int, ...]) -> None:
     d, o = s.tail_discount, s.tail_obs
     if d is None or o is None:

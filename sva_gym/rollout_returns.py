@@ -15,7 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sva_gym.dataset import DatasetInfo, Sample, ValueDataset
+from sva_gym.dataset import DatasetInfo, Sample, ValueDataset, tail_fields
 from sva_gym.rollout import as_candidates, candidate_layout, execute
 from sva_gym.snapshot import restore, snapshot
 
@@ -100,7 +100,7 @@ def collect_rollout_returns(
                                   action_shape)
             root = snapshot(env)
             sums, counts = np.zeros(len(cands)), np.zeros(len(cands), int)
-            ends: list[list[tuple[Any, float]]] = [[] for _ in cands]
+            ends: list[list[tuple[float, Any]]] = [[] for _ in cands]
             for r in range(rollouts_per_decision):
                 i = r % len(cands)
                 g, steps, _, end = _rollout(env, policy, cands[i], rollout_depth, gamma, ndim)
@@ -108,16 +108,12 @@ def collect_rollout_returns(
                 sums[i] += g
                 counts[i] += 1
                 if end is not None:
-                    ends[i].append(end)
+                    ends[i].append((end[1], end[0]))  # (discount, obs), as Sample keeps them
                 restore(env, root)
             means = np.where(counts > 0, sums / np.maximum(counts, 1), -np.inf)
             o = np.asarray(obs)
             for i in np.flatnonzero(counts):
-                tails = {}
-                if record_tails:
-                    tails = {"tail_discount": np.array([d for _, d in ends[i]], np.float64),
-                             "tail_obs": (np.array([e for e, _ in ends[i]]) if ends[i]
-                                          else np.zeros((0, *o.shape)))}
+                tails = tail_fields(ends[i], o.shape) if record_tails else {}
                 ds.append(Sample(obs=o, action=np.asarray(cands[i]),
                                  target=float(means[i]), visits=int(counts[i]), episode=ep,
                                  step=decisions, seed=int(s), task=task, **tails))

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.callbacks import _EnvCallbacks, _policy_error, unique_candidates
-from sva_gym.dataset import DatasetInfo, DatasetWriter, Sample, ValueDataset
+from sva_gym.dataset import DatasetInfo, DatasetWriter, Sample, ValueDataset, tail_fields
 from sva_gym.errors import EnvError, PolicyError
 from sva_gym.protocols import check_policy
 from sva_gym.rollout import (
@@ -150,8 +150,9 @@ class SearchWrapper(gym.Wrapper):
             exceptions propagate). Either way the env is restored.
         record_tails: also store, in each sample, where the full-length rollouts below
             its edge stopped (``Sample.tail_discount`` / ``tail_obs``), for
-            :func:`~sva_gym.bootstrap.bootstrap_targets`. Off by default: it about
-            doubles a dataset's size with vector observations.
+            :func:`~sva_gym.bootstrap.bootstrap_targets`. Off by default: on CartPole
+            with 10-decision rollouts the ends took 4x the bytes of the samples' obs,
+            action and history arrays (BENCHMARKS.md).
     """
 
     def __init__(
@@ -449,7 +450,8 @@ class SearchWrapper(gym.Wrapper):
                     instruction=instruction,
                     history=history_of(node, cand.shape),
                     meta=meta,
-                    **_tail_fields(edge_tails.get((node, a)), ends, np.shape(observations[node])),
+                    **(tail_fields(edge_tails.get((node, a)), np.shape(observations[node]))
+                       if ends else {}),
                 )
             )
         return out
@@ -467,17 +469,6 @@ class SearchWrapper(gym.Wrapper):
         """Run one searched episode per seed; see :func:`collect`."""
         return collect(self, seeds, max_decisions=max_decisions, success=success, out=out,
                        progress=progress)
-
-
-def _tail_fields(found: list[tuple[float, Any]] | None, any_tails: dict,
-                 obs_shape: tuple[int, ...]) -> dict[str, Any]:
-    """A sample's ``tail_discount`` / ``tail_obs``; none at all when the search recorded no tails."""
-    if not any_tails:
-        return {}
-    if not found:
-        return {"tail_discount": np.zeros(0), "tail_obs": np.zeros((0, *obs_shape))}
-    discounts, obs = zip(*found, strict=True)
-    return {"tail_discount": np.array(discounts, np.float64), "tail_obs": np.array(obs)}
 
 
 def _search_episode(wrapper: SearchWrapper, ep: Episode, max_decisions: int | None = None,
