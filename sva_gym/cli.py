@@ -19,6 +19,7 @@ import argparse
 import importlib
 import importlib.util
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -44,7 +45,12 @@ def parse_seeds(text: str) -> list[int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"seeds must look like 0:30 or 1,2,3, got {text!r}") from None
     if not seeds:
-        raise argparse.ArgumentTypeError(f"no seeds in {text!r}")
+        raise argparse.ArgumentTypeError(f"no seeds in {text!r} (a range lo:hi needs lo < hi)")
+    if min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {text!r}")
+    if len(set(seeds)) != len(seeds):
+        dup = sorted({x for x in seeds if seeds.count(x) > 1})
+        raise argparse.ArgumentTypeError(f"seeds {dup} are given twice in {text!r}; give each once")
     return seeds
 
 
@@ -63,35 +69,168 @@ def positive_int(text: str) -> int:
     return value
 
 
+def non_negative_int(text: str) -> int:
+    """An argparse type: a whole number >= 0 (depths, repeats, seeds).
+
+    >>> non_negative_int("0")
+    0
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0 (lambdas, c_puct).
+
+    >>> non_negative_float("0.5")
+    0.5
+    """
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0 (learning rates)."""
+    value = _finite(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
+    return value
+
+
+def discount(text: str) -> float:
+    """An argparse type: a discount factor in (0, 1].
+
+    >>> discount("0.99")
+    0.99
+    """
+    value = _finite(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"a discount must be in (0, 1], got {value}")
+    return value
+
+
+def float_list(text: str) -> tuple[float, ...]:
+    """An argparse type: comma-separated finite numbers >= 0 (the lambda grids).
+
+    >>> float_list("0,0.1,2")
+    (0.0, 0.1, 2.0)
+    """
+    parts = [x.strip() for x in text.split(",")]
+    if not parts or any(not x for x in parts):
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers like 0,0.1,0.5, got {text!r}")
+    return tuple(non_negative_float(x) for x in parts)
+
+
+def int_list(text: str) -> tuple[int, ...]:
+    """An argparse type: comma-separated whole numbers >= 1 (the values of N).
+
+    >>> int_list("1,2,4")
+    (1, 2, 4)
+    """
+    parts = [x.strip() for x in text.split(",")]
+    if not parts or any(not x for x in parts):
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers like 1,2,4, got {text!r}")
+    return tuple(positive_int(x) for x in parts)
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """An argparse type: a JSON object (keyword arguments).
+
+    >>> json_object('{"render_mode": null}')
+    {'render_mode': None}
+    """
+    example = """expected a JSON object like '{"key": 1}'"""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"{example}, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"{example}, got a JSON {type(value).__name__} {text!r}")
+    return value
+
+
 def load_object(spec: str) -> Any:
     """Load ``module:attr`` or ``path/to/file.py:attr``."""
     if ":" not in spec:
         raise ValueError(f"expected module:attribute or file.py:attribute, got {spec!r}")
     where, attr = spec.rsplit(":", 1)
-    if where.endswith(".py"):
-        path = Path(where)
-        if not path.is_file():
-            raise FileNotFoundError(f"no such file {where!r} (from {spec!r})")
-        mod_spec = importlib.util.spec_from_file_location(path.stem, path)
-        module = importlib.util.module_from_spec(mod_spec)
-        sys.modules.setdefault(path.stem, module)
-        mod_spec.loader.exec_module(module)
-    else:
-        module = importlib.import_module(where)
+    try:
+        if where.endswith(".py"):
+            path = Path(where)
+            if not path.is_file():
+                raise FileNotFoundError(f"no such file {where!r} (from {spec!r})")
+            mod_spec = importlib.util.spec_from_file_location(path.stem, path)
+            module = importlib.util.module_from_spec(mod_spec)
+            sys.modules.setdefault(path.stem, module)
+            mod_spec.loader.exec_module(module)
+        else:
+            module = importlib.import_module(where)
+    except FileNotFoundError:
+        raise
+    except ImportError as exc:
+        raise ValueError(f"cannot import {where!r} (from {spec!r}): {exc}") from exc
+    except Exception as exc:  # the user's file failed while it was loaded
+        raise ValueError(f"loading {where!r} (from {spec!r}) raised {type(exc).__name__}: {exc}") from exc
     try:
         return getattr(module, attr)
     except AttributeError:
         raise ValueError(f"{where} has no attribute {attr!r} (from {spec!r})") from None
 
 
+def _is_factory_spec(spec: str) -> bool:
+    where = spec.split(":")[0]
+    return ":" in spec and (where.endswith(".py") or "." in where)
+
+
 def make_env(spec: str, kwargs: dict[str, Any] | None = None):
-    """A Gymnasium id or a factory spec -> a new env."""
+    """A Gymnasium id or a factory spec -> a new env.
+
+    Raises :class:`~sva_gym.errors.EnvError` naming ``spec`` when the id is unknown, the
+    factory raises, or it returns something that is not an env.
+    """
     import gymnasium as gym
 
+    from sva_gym.errors import EnvError
+
     kwargs = kwargs or {}
-    if ":" in spec and (spec.split(":")[0].endswith(".py") or "." in spec.split(":")[0]):
-        return load_object(spec)(**kwargs)
-    return gym.make(spec, **kwargs)
+    if not isinstance(kwargs, dict):
+        raise EnvError(f"env kwargs must be a mapping (a JSON object), got {type(kwargs).__name__}")
+    if _is_factory_spec(spec):
+        factory = load_object(spec)
+        if not callable(factory):
+            raise EnvError(f"{spec!r} is a {type(factory).__name__}, not a function that makes an env")
+        try:
+            env = factory(**kwargs)
+        except Exception as exc:
+            raise EnvError(f"env factory {spec!r} raised {type(exc).__name__}: {exc}") from exc
+    else:
+        try:
+            env = gym.make(spec, **kwargs)
+        except (gym.error.Error, TypeError) as exc:
+            raise EnvError(f"cannot make the Gymnasium env {spec!r}: {exc} (give a registered id "
+                           "such as CartPole-v1, or a module:function / file.py:function factory)"
+                           ) from exc
+    if not all(hasattr(env, a) for a in ("reset", "step", "action_space", "observation_space")):
+        raise EnvError(f"env factory {spec!r} returned a {type(env).__name__}, not a gymnasium.Env "
+                       "(it needs reset, step, action_space and observation_space)")
+    return env
 
 
 class _RandomPolicy:
@@ -104,11 +243,63 @@ class _RandomPolicy:
 
 
 def make_policy(spec: str, env: Any) -> Any:
-    """``random`` or a ``f(env) -> policy`` factory spec."""
+    """``random`` or a ``f(env) -> policy`` factory spec.
+
+    Raises :class:`~sva_gym.errors.PolicyError` naming ``spec`` when the factory raises or
+    returns an object without a ``sample(obs, n)`` method.
+    """
+    from sva_gym.errors import PolicyError
+
     if spec == "random":
         return _RandomPolicy(env)
     factory = load_object(spec)
-    return factory(env) if callable(factory) and not hasattr(factory, "sample") else factory
+    if callable(factory) and not hasattr(factory, "sample"):
+        try:
+            policy = factory(env)
+        except Exception as exc:
+            raise PolicyError(f"policy factory {spec!r} raised {type(exc).__name__}: {exc}") from exc
+    else:
+        policy = factory
+    if not callable(getattr(policy, "sample", None)):
+        raise PolicyError(f"policy factory {spec!r} gave a {type(policy).__name__}, which has no "
+                          "sample(obs, n) method; return a policy such as "
+                          "sva_gym.EpsilonGreedyPolicy or any object with sample(obs, n)")
+    return policy
+
+
+def _check_dir_out(path: str | Path, flag: str, overwrite: bool) -> Path:
+    """Refuse, before any work, an output directory that is a file or already holds files."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"{flag} {out} is a file; give a directory for the results")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        held = sorted(p.name for p in out.iterdir())
+        raise FileExistsError(f"{flag} {out} already holds {held[:6]}{' ...' if len(held) > 6 else ''};"
+                              " give a new directory, or pass --overwrite to replace the files "
+                              "this command writes there")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise FileExistsError(f"{flag} {out}: {parent} is a file, not a directory")
+            break
+    return out
+
+
+def _check_file_out(path: str | Path | None, flag: str, overwrite: bool) -> None:
+    """Refuse, before any work, an output file that is a directory or would replace a file."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise IsADirectoryError(f"{flag} {p} is a directory; give a file path")
+    if p.exists() and not overwrite:
+        raise FileExistsError(f"{flag} {p} already exists; give a new path, or pass --overwrite "
+                              "to replace it")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise FileExistsError(f"{flag} {p}: {parent} is a file, not a directory")
+            break
 
 
 # ------------------------------------------------------------------ commands
@@ -159,13 +350,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from sva_gym.dataset import ValueDataset
     from sva_gym.qmodel import QModel
 
-    ds = ValueDataset.load(args.data)
-    if args.min_visits > 1:
-        ds = ds.filter(lambda s: s.visits >= args.min_visits)
-    print(f"loaded {ds}")
     hp = _qmodel_hyperparameters(args, {"epochs": args.epochs, "lr": args.lr, "batch_size": args.batch_size,
                                         "num_heads": args.num_heads, "seed": args.seed})
+    _check_file_out(args.out, "--out", args.overwrite)
+    ds = ValueDataset.load(args.data)
+    if args.min_visits > 1:
+        total = len(ds)
+        most = max((s.visits for s in ds), default=0)
+        ds = ds.filter(lambda s: s.visits >= args.min_visits)
+        if total and not len(ds):
+            raise ValueError(f"--min-visits {args.min_visits} leaves no samples of the {total} in "
+                             f"{args.data} (its most-visited edge has {most} visits); lower it")
+    print(f"loaded {ds}")
     q = QModel(progress=not args.quiet, **hp).fit(ds)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     q.save(args.out)
     last = q.history[-1] if q.history else {}
     print(f"saved {q} -> {args.out} ({len(q.history)} epochs, last {last})")
@@ -229,18 +427,20 @@ def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
 
     if args.out is None:
         raise ValueError(f"sva {args.command} needs --out DIR for its tables, JSON and plots")
+    out = _check_dir_out(args.out, "--out", args.overwrite)
+    _check_file_out(getattr(args, "json", None), "--json", args.overwrite)
     env = make_env(args.env, args.env_kwargs)
     policy = make_policy(args.policy, env)
     result = run_task(lambda: make_env(args.env, args.env_kwargs), policy, settings,
                       task=args.task or args.env, log=(lambda m: None) if args.quiet else print)
     report = {"suite": "custom", "profile": "cli", "wall_seconds": sum(result["timings"].values()),
               "tasks": [result]}
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(report, indent=1, default=float))
     text = render_report(report, out)
     (out / "report.md").write_text(text)
     if getattr(args, "json", None):
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"format": "sva-gym/eval", "version": 1,
                                                "episodes": result["episodes"]}, indent=1))
     print(text)
@@ -252,13 +452,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from sva_gym.bench import ARMS
 
     default = "base,sva" if args.q else ",".join(ARMS)
-    arms = tuple(a for a in (args.arms or default).split(",") if a)
+    if args.arms is not None and (not args.arms.strip() or any(not a.strip() for a in args.arms.split(","))):
+        raise ValueError(f"--arms must be comma-separated arm names like base,sva, got {args.arms!r}")
+    arms = tuple(a.strip() for a in (args.arms or default).split(","))
     unknown = sorted(set(arms) - set(ARMS))
     if unknown:
         raise ValueError(f"unknown arms {unknown}; expected some of {list(ARMS)}")
-    if args.duel_repeats < 0 or args.duel_depth < 0:
-        raise ValueError(f"--duel-repeats and --duel-depth must be >= 0, got "
-                         f"{args.duel_repeats} and {args.duel_depth}")
     if args.q is None:
         _run_pipeline(args, _pipeline_settings(args, arms=arms, duel_repeats=args.duel_repeats,
                                                duel_depth=args.duel_depth,
@@ -272,9 +471,16 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from sva_gym.evaluate import BaseArm, BestOfNArm, OracleArm, VoteArm, evaluate_arms
     from sva_gym.qmodel import QModel
 
+    _check_file_out(args.json, "--json", args.overwrite)
+    if args.out:
+        _check_dir_out(args.out, "--out", args.overwrite)
     env = make_env(args.env, args.env_kwargs)
     policy = make_policy(args.policy, env)
     q = QModel.load(args.q, progress=False)
+    n_env = getattr(env.action_space, "n", None)
+    if q.info.discrete_n is not None and n_env is not None and int(n_env) != q.info.discrete_n:
+        raise ValueError(f"{args.q} was trained on {q.info.discrete_n} discrete actions, but "
+                         f"{args.env} has {int(n_env)}; evaluate it on the env it was trained on")
     freq = args.frequency
     if freq == "auto":
         freq = "exact" if q.info.discrete_n else "kde"
@@ -304,9 +510,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_scale(args: argparse.Namespace) -> int:
-    ns = tuple(int(x) for x in args.ns.split(","))
-    if not ns or min(ns) < 1:
-        raise ValueError(f"--ns must be positive integers like 1,2,4, got {args.ns!r}")
+    ns = tuple(args.ns)
     scorers = tuple(x.strip() for x in args.scorers.split(",") if x.strip())
     _run_pipeline(args, _pipeline_settings(args, arms=(), scale_ns=ns, scale_scorers=scorers))
     return 0
@@ -315,8 +519,7 @@ def _cmd_scale(args: argparse.Namespace) -> int:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     if not args.val_seeds:
         raise ValueError("calibrate needs --val-seeds for the lambda sweep (never held-out seeds)")
-    grid_u = tuple(float(x) for x in args.lambda_u_grid.split(","))
-    grid_p = tuple(float(x) for x in args.lambda_p_grid.split(","))
+    grid_u, grid_p = tuple(args.lambda_u_grid), tuple(args.lambda_p_grid)
     _run_pipeline(args, _pipeline_settings(
         args, arms=(), calib_seeds=args.calib_seeds, calib_decisions=args.calib_decisions,
         lambda_u_grid=grid_u, lambda_p_grid=grid_p))
@@ -331,7 +534,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         over["seeds"] = tuple(args.seeds)
     if args.max_decisions is not None:
         over["max_decisions"] = args.max_decisions
-    args.out = args.out or f"benchmarks/results/{args.suite}-{args.profile}"
+    args.out = args.out or f"runs/{args.suite}-{args.profile}"
+    out = _check_dir_out(args.out, "--out", args.overwrite)
+    if args.overwrite and (out / "log.txt").is_file():
+        (out / "log.txt").unlink()  # run_suite appends to it; a replaced run starts a new log
     report = run_suite(args.suite, args.profile, args.out, jobs=args.jobs,
                        tasks=args.tasks.split(",") if args.tasks else None, **over)
     print((Path(args.out) / "report.md").read_text())
@@ -354,6 +560,10 @@ def _parse_split(text: str) -> tuple[int, int]:
 def _cmd_passk(args: argparse.Namespace) -> int:
     from sva_gym.evaluate import pass_at_k_table
 
+    if args.plot and not Path(args.plot).is_dir() and not Path(args.plot).suffix:
+        args.plot += ".png"  # the file the plot is written to
+    _check_file_out(args.json, "--json", args.overwrite)
+    _check_file_out(args.plot, "--plot", args.overwrite)
     env = make_env(args.env, args.env_kwargs)
     policy = make_policy(args.policy, env)
     res = pass_at_k_table(env, policy, args.seeds, rollouts=args.rollouts, success=args.success,
@@ -373,15 +583,15 @@ def _search_args(p: argparse.ArgumentParser, *, candidates: int, simulations: in
     """The search's settings, shared by ``sva search`` and the evaluation commands (their defaults differ)."""
     p.add_argument("--num-candidates", type=positive_int, default=candidates, help="search candidates")
     p.add_argument("--num-simulations", type=positive_int, default=simulations)
-    p.add_argument("--rollout-depth", type=int, default=depth)
+    p.add_argument("--rollout-depth", type=non_negative_int, default=depth)
     p.add_argument("--rollout-horizon", choices=("leaf", "root"), default="leaf",
                    help="'leaf': D decisions from every new leaf; 'root': every return covers D + 1 "
                    "decisions from the search root (fair with dense rewards of one sign)")
     p.add_argument("--prior", choices=("auto", "log_prob", "frequency", "uniform"), default="auto",
                    help="the search's prior: the policy's log_prob if it has one ('auto'), "
                    "candidate frequency, or uniform (for a policy sure of the wrong action)")
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--c-puct", type=float, default=2.0)
+    p.add_argument("--gamma", type=discount, default=0.99, help="discount, in (0, 1]")
+    p.add_argument("--c-puct", type=non_negative_float, default=2.0)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -390,20 +600,24 @@ def _parser() -> argparse.ArgumentParser:
 
     def env_args(sp: argparse.ArgumentParser, policy: bool = True) -> None:
         sp.add_argument("--env", required=True, help="Gymnasium id or module:function / file.py:function")
-        sp.add_argument("--env-kwargs", type=json.loads, default=None, help="JSON kwargs for the env")
+        sp.add_argument("--env-kwargs", type=json_object, default=None,
+                        help="JSON object of kwargs for the env")
         if policy:
             sp.add_argument("--policy", required=True, help="'random' or a f(env) -> policy factory spec")
-            sp.add_argument("--policy-seed", type=int, default=0, help="seed given to policy.seed()")
-        sp.add_argument("--success", default="info", help="'info', 'survive' or 'terminate'")
+            sp.add_argument("--policy-seed", type=non_negative_int, default=0,
+                            help="seed given to policy.seed()")
+        sp.add_argument("--success", default="info", choices=("info", "survive", "terminate"),
+                        help="an episode succeeds on info['success'] (info), by reaching the time "
+                             "limit (survive) or by terminating (terminate)")
         sp.add_argument("--quiet", action="store_true", help="no progress bars")
 
     c = sub.add_parser("check-restore", help="prove snapshot/restore is bit-exact on an env")
     c.add_argument("env")
-    c.add_argument("--env-kwargs", type=json.loads, default=None)
-    c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--warmup", type=int, default=30)
-    c.add_argument("--horizon", type=int, default=40)
-    c.add_argument("--branches", type=int, default=3)
+    c.add_argument("--env-kwargs", type=json_object, default=None)
+    c.add_argument("--seed", type=non_negative_int, default=0)
+    c.add_argument("--warmup", type=non_negative_int, default=30, help="steps before the snapshot")
+    c.add_argument("--horizon", type=positive_int, default=40, help="steps replayed after restore")
+    c.add_argument("--branches", type=positive_int, default=3, help="restores from the same snapshot")
     c.set_defaults(fn=_cmd_check_restore)
 
     s = sub.add_parser("search", help="collect a searched dataset")
@@ -413,7 +627,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="dataset directory: one shard per job; rerun the same command to resume")
     _search_args(s, candidates=16, simulations=32, depth=10)
     s.add_argument("--max-decisions", type=positive_int, default=None)
-    s.add_argument("--workers", type=int, default=1,
+    s.add_argument("--workers", type=non_negative_int, default=1,
                    help="parallel workers, one job (task, seed) each at a time; 0 = in this process")
     s.add_argument("--backend", choices=("process", "ray"), default="process",
                    help="local process pool, or Ray tasks (pip install \"sva-gym[ray]\")")
@@ -423,7 +637,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--task-kwarg", default="env_name", help="the env factory's keyword for a task")
     s.add_argument("--on-env-error", choices=("fail_branch", "raise"), default="fail_branch",
                    help="a failing simulator branch is marked failed (default) or aborts the job")
-    s.add_argument("--max-retries", type=int, default=2, help="retries of a job whose worker died")
+    s.add_argument("--max-retries", type=non_negative_int, default=2, help="retries of a job whose worker died")
     s.set_defaults(fn=_cmd_search)
 
     def qmodel_arg(sp: argparse.ArgumentParser) -> None:
@@ -433,14 +647,16 @@ def _parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="fit a QModel on a dataset")
     t.add_argument("--data", required=True)
-    t.add_argument("--out", required=True)
-    t.add_argument("--epochs", type=int)
-    t.add_argument("--lr", type=float)
-    t.add_argument("--batch-size", type=int)
-    t.add_argument("--num-heads", type=int)
-    t.add_argument("--seed", type=int)
+    t.add_argument("--out", required=True, help="model file to write, e.g. q.pt")
+    t.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    t.add_argument("--epochs", type=positive_int)
+    t.add_argument("--lr", type=positive_float)
+    t.add_argument("--batch-size", type=positive_int)
+    t.add_argument("--num-heads", type=positive_int)
+    t.add_argument("--seed", type=non_negative_int)
     qmodel_arg(t)
-    t.add_argument("--min-visits", type=int, default=1, help="train on edges visited at least this often")
+    t.add_argument("--min-visits", type=positive_int, default=1,
+                   help="train on edges visited at least this often")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(fn=_cmd_train)
 
@@ -452,25 +668,27 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--val-seeds", type=parse_seeds, default=None,
                         help="seeds for the lambda sweep (never held-out seeds)")
         sp.add_argument("--out", default=None, help="directory for tables, JSON and plots")
+        sp.add_argument("--overwrite", action="store_true",
+                        help="write into --out (and --json) even if they already hold results")
         sp.add_argument("--task", help="task name in tables (default: --env)")
         _search_args(sp, candidates=8, simulations=8, depth=3)
         sp.add_argument("--max-decisions", type=positive_int, default=None)
         sp.add_argument("--n", type=positive_int, default=16, help="act-time candidates N")
-        sp.add_argument("--lambda-u", type=float, default=0.1)
-        sp.add_argument("--lambda-p", type=float, default=0.1)
+        sp.add_argument("--lambda-u", type=non_negative_float, default=0.1)
+        sp.add_argument("--lambda-p", type=non_negative_float, default=0.1)
         sp.add_argument("--lambda-select", choices=("best", "paired"), default="best",
                         help="how the --val-seeds sweep picks: the highest validation success, "
                              "or the least regularised setting unless another beats it with a "
                              "95%% paired interval above 0")
-        sp.add_argument("--oracle-depth", type=int, default=2,
+        sp.add_argument("--oracle-depth", type=non_negative_int, default=2,
                         help="policy decisions the oracle rolls out after each candidate")
-        sp.add_argument("--epochs", type=int, default=None, help="QModel epochs")
+        sp.add_argument("--epochs", type=positive_int, default=None, help="QModel epochs")
         qmodel_arg(sp)
         sp.add_argument("--q-targets", default="advantage",
                         choices=("advantage", "standardised", "q"),
                         help="train on returns centred per state (advantage), centred and "
                              "divided by the state's spread (standardised) or raw (q)")
-        sp.add_argument("--q-bootstrap", type=int, default=0, metavar="K",
+        sp.add_argument("--q-bootstrap", type=non_negative_int, default=0, metavar="K",
                         help="add a learned state value of where each search rollout stopped "
                              "to the Q targets, fitted K times (sva_gym.bootstrap; 0: off)")
         sp.add_argument("--frequency", default="auto", choices=("auto", "exact", "kde"),
@@ -487,11 +705,11 @@ def _parser() -> argparse.ArgumentParser:
                         "base,sva)")
     e.add_argument("--q", help="evaluate with this QModel instead of searching and training")
     e.add_argument("--json", help="also write every raw episode outcome here")
-    e.add_argument("--duel-repeats", type=int, default=0,
+    e.add_argument("--duel-repeats", type=non_negative_int, default=0,
                    help="also pit SVA against the preference scorer decision by decision on "
                         "the held-out seeds, this many episodes per seed (sva_gym.duel; "
                         "default 0: skip)")
-    e.add_argument("--duel-depth", type=int, default=3,
+    e.add_argument("--duel-depth", type=non_negative_int, default=3,
                    help="policy decisions each disagreeing pick is rolled out for")
     e.add_argument("--duel-rollouts", type=positive_int, default=4,
                    help="look-ahead rollouts per disagreeing pick")
@@ -504,7 +722,8 @@ def _parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("scale", help="success and latency against N (SVA, optionally the "
                                       "preference scorer too)")
     pipeline_args(sc, "all seeds: search on the first 3/5, sweep N on the rest")
-    sc.add_argument("--ns", default="1,2,4,8,16,32", help="values of N")
+    sc.add_argument("--ns", type=int_list, default=(1, 2, 4, 8, 16, 32),
+                    help="values of N, e.g. 1,2,4,8,16,32")
     sc.add_argument("--scorers", default="sva",
                     help="comma-separated, some of sva,preference: also sweep the preference "
                          "scorer (fitted on the same searched data) to see which keeps paying "
@@ -513,16 +732,21 @@ def _parser() -> argparse.ArgumentParser:
 
     ca = sub.add_parser("calibrate", help="Q-ensemble spread vs error; lambda_u/lambda_p sweep")
     pipeline_args(ca, "all seeds: search on the first 3/5, calibrate on the rest")
-    ca.add_argument("--lambda-u-grid", default="0,0.1,0.5,2")
-    ca.add_argument("--lambda-p-grid", default="0,0.1")
-    ca.add_argument("--calib-seeds", type=int, default=2, help="held-out seeds searched")
-    ca.add_argument("--calib-decisions", type=int, default=10, help="decisions searched per seed")
+    ca.add_argument("--lambda-u-grid", type=float_list, default=(0.0, 0.1, 0.5, 2.0),
+                    help="lambda_u values to sweep, e.g. 0,0.1,0.5,2")
+    ca.add_argument("--lambda-p-grid", type=float_list, default=(0.0, 0.1),
+                    help="lambda_p values to sweep, e.g. 0,0.1")
+    ca.add_argument("--calib-seeds", type=positive_int, default=2, help="held-out seeds searched")
+    ca.add_argument("--calib-decisions", type=positive_int, default=10,
+                    help="decisions searched per seed")
     ca.set_defaults(fn=_cmd_calibrate)
 
     b = sub.add_parser("bench", help="run a named benchmark suite (e.g. metaworld)")
     b.add_argument("suite", help="suite name, e.g. metaworld")
     b.add_argument("--profile", default="quick", help="quick or full")
-    b.add_argument("--out", default=None, help="output dir (default benchmarks/results/SUITE-PROFILE)")
+    b.add_argument("--out", default=None, help="output dir (default runs/SUITE-PROFILE)")
+    b.add_argument("--overwrite", action="store_true",
+                   help="write into --out even if it already holds results")
     b.add_argument("--jobs", type=positive_int, default=1, help="tasks run in parallel processes")
     b.add_argument("--tasks", help="comma-separated subset of the suite's tasks")
     b.add_argument("--seeds", type=parse_seeds, default=None, help="override the profile's seeds")
@@ -540,6 +764,7 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--no-stop-on-success", action="store_true")
     k.add_argument("--plot", help="write a pass@k plot (PNG) here")
     k.add_argument("--json", help="write successes per seed and the curves here")
+    k.add_argument("--overwrite", action="store_true", help="replace --plot / --json if they exist")
     k.set_defaults(fn=_cmd_passk)
     return p
 
@@ -551,7 +776,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         return int(args.fn(args) or 0)
-    except (SvaError, FileNotFoundError, FileExistsError, ValueError) as exc:
+    except (SvaError, OSError, ValueError) as exc:
         print(f"sva {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -236,6 +236,8 @@ def _pyplot():
 
 def _save(fig: Any, path: str | os.PathLike) -> Path:
     path = Path(path)
+    if not path.suffix:
+        path = path.with_suffix(".png")  # what savefig writes for a name without a format
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=100)

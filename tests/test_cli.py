@@ -28,8 +28,15 @@ def test_search_then_train(tmp_path, capsys, monkeypatch):
     assert len(list(data.glob("part-*.parquet"))) == 2
     assert main(["train", "--data", str(data), "--out", str(q), "--epochs", "2", "--quiet"]) == 0
     assert q.is_file() and "saved QModel(mlp" in capsys.readouterr().out
-    assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(q), "--quiet"]) == 2
-    assert "is not an sva-gym dataset" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "q2.pt"),
+                 "--quiet"]) == 2
+    assert "nothing" in capsys.readouterr().err
+    # an existing model is never replaced unless asked
+    before = q.read_bytes()
+    assert main(["train", "--data", str(data), "--out", str(q), "--epochs", "1", "--quiet"]) == 2
+    assert "already exists" in capsys.readouterr().err and q.read_bytes() == before
+    assert main(["train", "--data", str(data), "--out", str(q), "--epochs", "1", "--quiet",
+                 "--overwrite"]) == 0
 
 
 def test_seeds_and_specs():

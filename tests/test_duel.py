@@ -251,8 +251,9 @@ def test_cli_eval_duel(tmp_path, capsys):
     assert (res.settings["depth"], res.settings["rollouts"], res.settings["n"]) == (1, 2, 2)
     assert res.settings["reference"] and all(d.value_ref is not None for d in res.decisions)
     bad = str(tmp_path / "bad")
-    assert main(["eval", *CARTPOLE, *TINY, "--duel-repeats", "-1", "--out", bad]) == 2
-    assert "--duel-repeats and --duel-depth must be >= 0, got -1 and 3" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["eval", *CARTPOLE, *TINY, "--duel-repeats", "-1", "--out", bad])
+    assert "argument --duel-repeats: must be >= 0, got -1" in capsys.readouterr().err
     assert main(["eval", *CARTPOLE, "--q", "q.pt", "--seeds", "0:2", "--duel-repeats", "1",
                  "--out", bad]) == 2
     assert "leave out --q" in capsys.readouterr().err
