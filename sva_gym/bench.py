@@ -28,6 +28,7 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.dataset import ValueDataset
+from sva_gym.errors import DatasetError
 from sva_gym.evaluate import (
     BaseArm,
     BestOfNArm,
@@ -312,7 +313,14 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
             d = d.filter(lambda smp: smp.visits >= s.min_visits)
         if s.q_targets == "q":
             return d
-        return advantage_targets(d, standardise=s.q_targets == "standardised")
+        centred = advantage_targets(d, standardise=s.q_targets == "standardised")
+        if len(d) and not len(centred):
+            raise DatasetError(
+                f"the search's {len(d)} samples hold no state with 2 or more searched "
+                "candidates, and centred (advantage) targets compare the candidates of a state: "
+                "raise num_candidates / num_simulations (--num-candidates, --num-simulations), "
+                "or train on raw returns (q_targets='q', --q-targets q)")
+        return centred
 
     q_hp = {"progress": False, **s.qmodel}
 

@@ -186,3 +186,12 @@ def test_bench_refuses_a_folder_with_results(tmp_path, capsys):
     assert main(["bench", "metaworld", "--out", str(out)]) == 2
     assert "already holds ['results.json']" in capsys.readouterr().err
     assert (out / "results.json").read_text() == "{}"
+
+
+def test_a_search_without_sibling_candidates_says_what_to_raise(tmp_path, capsys):
+    argv = ["eval", *CARTPOLE, "--seeds", "0:5", "--num-candidates", "1", "--num-simulations", "2",
+            "--rollout-depth", "1", "--n", "2", "--epochs", "1", "--arms", "base,sva",
+            "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "no state with 2 or more searched candidates" in err and "--num-candidates" in err
