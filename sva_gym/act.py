@@ -11,6 +11,8 @@ the candidate among the ``N``.
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -78,8 +80,13 @@ class BestOfNPolicy:
             )
         if not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"n must be an integer >= 1, got {n!r}")
-        if lambda_u < 0 or lambda_p < 0:
-            raise ValueError(f"lambda_u and lambda_p must be >= 0, got {lambda_u}, {lambda_p}")
+        for name, value in (("lambda_u", lambda_u), ("lambda_p", lambda_p)):
+            if (isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real)
+                    or not math.isfinite(value) or value < 0):
+                raise ValueError(
+                    f"lambda_u and lambda_p must be >= 0 and finite, got {name}={value!r}; "
+                    "0 turns that term off"
+                )
         self.policy, self.q_model = policy, q_model
         self.n, self.lambda_u, self.lambda_p = int(n), float(lambda_u), float(lambda_p)
         self.instruction = instruction

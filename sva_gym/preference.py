@@ -34,6 +34,14 @@ import numpy as np
 
 from sva_gym.dataset import DatasetInfo, ValueDataset
 from sva_gym.errors import DatasetError, require_package
+from sva_gym.qmodel import (
+    check_bool,
+    check_candidates,
+    check_int,
+    check_number,
+    describe_payload,
+    not_a_model_file,
+)
 from sva_gym.targets import state_groups
 
 __all__ = ["LABELS", "PreferenceScorer", "pairwise_loss", "preference_pairs"]
@@ -133,16 +141,23 @@ class PreferenceScorer:
             ``"distance"`` (by closeness to the state's best-searched candidate, RoboMonkey's
             synthetic single-step labels); see :func:`preference_pairs`.
         seed: torch and sampling seed.
-        num_threads: torch CPU threads.
+        num_threads: torch CPU threads (>= 1).
     """
 
     def __init__(self, *, hidden: int = 128, layers: int = 2, epochs: int = 20, lr: float = 1e-3,
                  batch_size: int = 256, min_gap: float = 0.0, max_pairs_per_state: int = 64,
                  root_only: bool = False, labels: str = "value", seed: int = 0,
                  num_threads: int = 1):
-        if epochs < 1 or hidden < 1 or layers < 1:
-            raise ValueError(f"epochs, hidden and layers must be >= 1, got {epochs}, {hidden}, "
-                             f"{layers}")
+        what = "PreferenceScorer"
+        hidden, layers, epochs = (check_int(name, v, 1, what=what) for name, v in
+                                  (("hidden", hidden), ("layers", layers), ("epochs", epochs)))
+        batch_size = check_int("batch_size", batch_size, 1, what=what)
+        max_pairs_per_state = check_int("max_pairs_per_state", max_pairs_per_state, 1, what=what)
+        seed = check_int("seed", seed, 0, what=what)
+        num_threads = check_int("num_threads", num_threads, 1, what=what)
+        lr = check_number("lr", lr, low=0.0, low_open=True, what=what)
+        min_gap = check_number("min_gap", min_gap, low=0.0, what=what)
+        root_only = check_bool("root_only", root_only, what=what)
         if labels not in LABELS:
             raise ValueError(f"labels must be one of {LABELS}, got {labels!r}")
         self.labels = labels
@@ -222,6 +237,13 @@ class PreferenceScorer:
             torch.set_num_threads(prev)
         return self
 
+    def _check(self, what: str, got: tuple[int, ...], expected: tuple[int, ...]) -> None:
+        if tuple(got) != tuple(expected):
+            raise ValueError(
+                f"this PreferenceScorer was trained on {what} of shape {tuple(expected)}, got "
+                f"{tuple(got)}; use the scorer trained for this env and policy (or retrain it)"
+            )
+
     def predict(self, obs: Any, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
         """``(score [N], zeros [N])`` for ``N`` candidates of one state (one batch)."""
         if self.net is None:
@@ -229,9 +251,9 @@ class PreferenceScorer:
         torch = _torch()
         cands = np.asarray(candidates, np.float64)
         obs = np.asarray(obs, np.float64)
-        if tuple(cands.shape[1:]) != tuple(self.info.action_shape):
-            raise ValueError(f"this scorer was trained on candidates of shape "
-                             f"{self.info.action_shape}, got {tuple(cands.shape[1:])}")
+        self._check("observations", obs.shape, self.info.obs_shape)
+        check_candidates(cands, self.info.action_shape, "PreferenceScorer")
+        self._check("candidates", cands.shape[1:], self.info.action_shape)
         x = torch.from_numpy(self._features(np.broadcast_to(obs, (len(cands), *obs.shape)), cands))
         prev = torch.get_num_threads()
         torch.set_num_threads(self.num_threads)
@@ -264,26 +286,43 @@ class PreferenceScorer:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> PreferenceScorer:
+        """Read a scorer written by :meth:`save`.
+
+        Raises:
+            FileNotFoundError: nothing at ``path`` (or a directory).
+            DatasetError: the file is not a PreferenceScorer file or is damaged.
+            ValueError: a newer format version than this sva-gym reads.
+        """
         torch = _torch()
-        data = torch.load(Path(path), weights_only=False)
-        if data.get("format") != "sva-gym/preference":
-            raise ValueError(f"{path} is not a PreferenceScorer file (format "
-                             f"{data.get('format')!r})")
+        path = Path(path)
+        if not path.is_file():
+            where = "a directory" if path.is_dir() else "nothing"
+            raise FileNotFoundError(f"no PreferenceScorer file at {path} ({where} there); save "
+                                    "one with PreferenceScorer.save(path)")
+        try:  # every version holds only tensors, lists and Python scalars: no code to unpickle
+            data = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # unpickling, zip and key errors of torch: not a torch file
+            raise not_a_model_file(path, "PreferenceScorer", exc) from exc
+        if not isinstance(data, dict) or data.get("format") != "sva-gym/preference":
+            raise not_a_model_file(path, "PreferenceScorer", describe_payload(data))
         if data.get("version", 1) not in (1, 2, 3):  # 2 added root_only, 3 labels
             raise ValueError(f"{path} is PreferenceScorer format version {data.get('version')}; "
                              "this sva-gym reads versions 1 to 3: upgrade sva-gym to load it")
-        self = cls(**data["settings"])
-        self.info = DatasetInfo.from_json(data["info"])
-        self.norm = {k: np.asarray(v) for k, v in data["norm"].items()}
-        self.num_pairs = data["num_pairs"]
-        x_dim = len(self.norm["obs_mean"]) + (
-            self.info.discrete_n * int(np.prod(self.info.action_shape, dtype=np.int64))
-            if self.info.discrete_n else len(self.norm["act_mean"]))
-        mods, d = [], x_dim
-        for _ in range(self.layers):
-            mods += [torch.nn.Linear(d, self.hidden), torch.nn.GELU()]
-            d = self.hidden
-        self.net = torch.nn.Sequential(*mods, torch.nn.Linear(d, 1))
-        self.net.load_state_dict(data["state_dict"])
+        try:
+            self = cls(**data["settings"])
+            self.info = DatasetInfo.from_json(data["info"])
+            self.norm = {k: np.asarray(v) for k, v in data["norm"].items()}
+            self.num_pairs = data["num_pairs"]
+            x_dim = len(self.norm["obs_mean"]) + (
+                self.info.discrete_n * int(np.prod(self.info.action_shape, dtype=np.int64))
+                if self.info.discrete_n else len(self.norm["act_mean"]))
+            mods, d = [], x_dim
+            for _ in range(self.layers):
+                mods += [torch.nn.Linear(d, self.hidden), torch.nn.GELU()]
+                d = self.hidden
+            self.net = torch.nn.Sequential(*mods, torch.nn.Linear(d, 1))
+            self.net.load_state_dict(data["state_dict"])
+        except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+            raise not_a_model_file(path, "PreferenceScorer", exc) from exc
         self.net.eval()
         return self

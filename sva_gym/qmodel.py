@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -77,15 +78,131 @@ class QModelConfig:
     # gives a pure ranking model whose outputs order candidates but are not in reward units
     value_loss_weight: float = 1.0
     seed: int = 0
-    num_threads: int = 1  # torch CPU threads while fitting/predicting; small MLPs run best on 1
+    # torch CPU threads while fitting/predicting; small MLPs run best on 1; 0 = leave torch's count
+    num_threads: int = 1
+
+    def __post_init__(self) -> None:
+        what = "QModel hyperparameter"
+        if self.backbone != "mlp":
+            raise ValueError(
+                f"unknown {what} backbone={self.backbone!r}; expected 'mlp' (a Hugging Face "
+                "backbone is QModel(backbone='hf', model_path=...))"
+            )
+        hints = {"layers": "0: the heads read the inputs directly",
+                 "num_threads": "0 leaves torch's thread count as it is"}
+        for name, low in (("hidden", 1), ("layers", 0), ("num_heads", 1), ("members", 1),
+                          ("head_hidden", 1), ("batch_size", 1), ("epochs", 1), ("patience", 1),
+                          ("min_visits", 1), ("seed", 0), ("num_threads", 0)):
+            setattr(self, name, check_int(name, getattr(self, name), low, what=what,
+                                          hint=hints.get(name)))
+        for name, low, high in (("dropout", 0.0, 1.0), ("val_fraction", 0.0, 1.0)):
+            setattr(self, name, check_number(name, getattr(self, name), low=low, high=high,
+                                             what=what))
+        self.lr = check_number("lr", self.lr, low=0.0, low_open=True, what=what)
+        for name in ("weight_decay", "grad_clip", "head_loss_weight"):
+            setattr(self, name, check_number(name, getattr(self, name), low=0.0, what=what))
+        for name in ("bootstrap", "bootstrap_states", "weight_by_visits"):
+            setattr(self, name, check_bool(name, getattr(self, name), what=what))
+        check_loss_weights(self.rank_loss_weight, self.value_loss_weight)
+        self.rank_loss_weight = float(self.rank_loss_weight)
+        self.value_loss_weight = float(self.value_loss_weight)
+
+
+def check_int(name: str, value: Any, low: int, *, what: str = "argument",
+              hint: str | None = None) -> int:
+    """``value`` as an ``int`` if it is an integer (not a bool) ``>= low``, else a ValueError
+    naming ``what name``, the value and the range.
+
+    >>> check_int("epochs", 3, 1)
+    3
+    """
+    more = f" ({hint})" if hint else ""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{what} {name} must be an integer >= {low}{more}, got {value!r} "
+                         f"({type(value).__name__})")
+    if value < low:
+        raise ValueError(f"{what} {name} must be >= {low}, got {value!r}{more}")
+    return int(value)
+
+
+def check_number(name: str, value: Any, *, low: float = -math.inf, high: float | None = None,
+                 low_open: bool = False, what: str = "argument") -> float:
+    """``value`` as a ``float`` if it is a finite real number (not a bool) ``>= low`` (``> low``
+    with ``low_open``) and ``< high``, else a ValueError naming ``what name``, the value and
+    the range.
+
+    >>> check_number("lr", 1, low=0.0, low_open=True)
+    1.0
+    """
+    parts = []
+    if low > -math.inf:
+        parts.append(f"{'>' if low_open else '>='} {low:g}")
+    if high is not None:
+        parts.append(f"< {high:g}")
+    valid = "a finite number" + (" " + " and ".join(parts) if parts else "")
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{what} {name} must be {valid}, got {value!r} ({type(value).__name__})")
+    x = float(value)
+    if (not math.isfinite(x) or x < low or (low_open and x == low)
+            or (high is not None and x >= high)):
+        raise ValueError(f"{what} {name} must be {valid}, got {value!r}")
+    return x
+
+
+def check_bool(name: str, value: Any, *, what: str = "argument") -> bool:
+    """``value`` as a ``bool`` if it is one (Python or numpy), else a ValueError naming it."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{what} {name} must be True or False, got {value!r} "
+                         f"({type(value).__name__})")
+    return bool(value)
 
 
 def check_loss_weights(rank_loss_weight: float, value_loss_weight: float) -> None:
-    """Both weights >= 0 and not both 0, or a ValueError naming them (QModel and the transformer)."""
-    if rank_loss_weight < 0 or value_loss_weight < 0 or rank_loss_weight == value_loss_weight == 0:
+    """Both weights finite, >= 0 and not both 0, or a ValueError naming them (QModel and the
+    transformer)."""
+    finite = all(isinstance(w, numbers.Real) and not isinstance(w, bool) and math.isfinite(w)
+                 for w in (rank_loss_weight, value_loss_weight))
+    if (not finite or rank_loss_weight < 0 or value_loss_weight < 0
+            or rank_loss_weight == value_loss_weight == 0):
         raise ValueError(
-            f"rank_loss_weight ({rank_loss_weight}) and value_loss_weight ({value_loss_weight}) "
-            "must be >= 0 and not both 0"
+            f"rank_loss_weight ({rank_loss_weight!r}) and value_loss_weight "
+            f"({value_loss_weight!r}) must be >= 0 and not both 0 (and finite numbers)"
+        )
+
+
+def not_a_model_file(path: Path, kind: str, cause: BaseException | str) -> DatasetError:
+    """The error for a file at ``path`` that is not a readable ``kind`` save (QModel,
+    PreferenceScorer), with the cause's first line (an exception, or what was found)."""
+    if isinstance(cause, BaseException):
+        first = (str(cause).strip().splitlines() or [""])[0].split(". ")[0][:200]
+        cause = f"{type(cause).__name__}: {first}" if first else type(cause).__name__
+    return DatasetError(
+        f"{path} is not an sva-gym {kind} file, or it is damaged ({cause}); save one with "
+        f"{kind}.save(path)"
+    )
+
+
+def describe_payload(payload: Any) -> str:
+    """What a torch file holds, in words, for :func:`not_a_model_file`."""
+    if not isinstance(payload, dict):
+        return f"it holds a {type(payload).__name__}"
+    if "format" in payload:
+        return f"format {payload['format']!r}"
+    keys = sorted(map(str, payload))
+    return f"a dict without a 'format' key, keys {keys[:5]}{' ...' if len(keys) > 5 else ''}"
+
+
+def _stacked(shape: tuple[int, ...]) -> str:
+    """``"[N, 3, 2]"`` for items of ``shape`` ``(3, 2)`` stacked along a first axis."""
+    return "[" + ", ".join(["N", *map(str, shape)]) + "]"
+
+
+def check_candidates(cands: np.ndarray, action_shape: tuple[int, ...], model: str) -> None:
+    """At least one candidate, stacked ``[N, *action_shape]``, or a ValueError saying so."""
+    if cands.ndim == 0 or len(cands) == 0:
+        raise ValueError(
+            f"{model}.predict needs at least one candidate, stacked as {_stacked(action_shape)}; "
+            f"got an array of shape {cands.shape}"
         )
 
 
@@ -190,12 +307,7 @@ class QModel:
         unknown = sorted(set(hyperparameters) - set(known))
         if unknown:
             raise TypeError(f"unknown QModel hyperparameters {unknown}; expected some of {sorted(known)}")
-        self.config = QModelConfig(**hyperparameters)
-        if self.config.num_heads < 1:
-            raise ValueError(f"num_heads must be >= 1, got {self.config.num_heads}")
-        if self.config.members < 1:
-            raise ValueError(f"members must be >= 1, got {self.config.members}")
-        check_loss_weights(self.config.rank_loss_weight, self.config.value_loss_weight)
+        self.config = QModelConfig(**hyperparameters)  # checks every field (__post_init__)
         self.progress = progress
         self.info: DatasetInfo | None = None
         self.net = None
@@ -424,6 +536,7 @@ class QModel:
         obs = np.asarray(obs, np.float64)
         cands = np.asarray(candidates, np.float64)
         self._check("observations", obs.shape, self.info.obs_shape)
+        check_candidates(cands, self.info.action_shape, "QModel")
         self._check("candidates", cands.shape[1:], self.info.action_shape)
         obs_b = np.broadcast_to(obs, (len(cands), *obs.shape))
         return self._heads(obs_b, cands)
@@ -440,7 +553,7 @@ class QModel:
 
         Args:
             obs: one observation, ``[*obs_shape]``.
-            candidates: ``[N, *action_shape]``.
+            candidates: ``[N, *action_shape]``, ``N >= 1``.
         """
         h = self.predict_heads(obs, candidates)
         return h.mean(0), h.std(0)
@@ -450,6 +563,12 @@ class QModel:
         self._require_fitted()
         obs = np.asarray(obs, np.float64)
         actions = np.asarray(actions, np.float64)
+        if obs.ndim == 0 or actions.ndim == 0 or len(obs) != len(actions) or len(obs) == 0:
+            raise ValueError(
+                f"QModel.predict_batch needs N >= 1 observations {_stacked(self.info.obs_shape)} "
+                f"and as many actions {_stacked(self.info.action_shape)}, got arrays of shape "
+                f"{obs.shape} and {actions.shape}"
+            )
         self._check("observations", obs.shape[1:], self.info.obs_shape)
         self._check("actions", actions.shape[1:], self.info.action_shape)
         h = self._heads(obs, actions)
@@ -487,29 +606,43 @@ class QModel:
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, progress: bool = True) -> QModel:
-        """Read a model written by :meth:`save` (or by a ``backbone="hf"`` model's save)."""
+        """Read a model written by :meth:`save` (or by a ``backbone="hf"`` model's save).
+
+        Raises:
+            FileNotFoundError: nothing at ``path`` (or a directory).
+            DatasetError: the file is not an sva-gym QModel file, is damaged, or is of another
+                format version.
+        """
         torch = _torch()
         path = Path(path)
         if not path.is_file():
-            raise FileNotFoundError(f"no QModel file at {path}")
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+            where = "a directory" if path.is_dir() else "nothing"
+            raise FileNotFoundError(f"no QModel file at {path} ({where} there); save one with "
+                                    "QModel.save(path)")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # unpickling, zip and key errors of torch: not a torch file
+            raise not_a_model_file(path, "QModel", exc) from exc
         if isinstance(payload, dict) and payload.get("format") == "sva-gym/transformer-qmodel":
             from sva_gym.transformer import TransformerQModel
 
             return TransformerQModel._from_payload(payload, path, progress=progress)
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-            raise DatasetError(f"{path} is not an sva-gym QModel file")
+            raise not_a_model_file(path, "QModel", describe_payload(payload))
         if payload.get("version") != FORMAT_VERSION:
             raise DatasetError(
                 f"{path}: QModel format version {payload.get('version')}, this sva-gym reads "
                 f"{FORMAT_VERSION}"
             )
-        model = cls(progress=progress, **payload["config"])
-        model.info = DatasetInfo.from_json(payload["info"])
-        model.norm = {k: v.numpy() for k, v in payload["norm"].items()}
-        in_dim = int(np.prod(model.info.obs_shape, dtype=np.int64)) + model._action_dim()
-        model.net = _build_network(model.config, in_dim)
-        model.net.load_state_dict(payload["state_dict"])
+        try:
+            model = cls(progress=progress, **payload["config"])
+            model.info = DatasetInfo.from_json(payload["info"])
+            model.norm = {k: v.numpy() for k, v in payload["norm"].items()}
+            in_dim = int(np.prod(model.info.obs_shape, dtype=np.int64)) + model._action_dim()
+            model.net = _build_network(model.config, in_dim)
+            model.net.load_state_dict(payload["state_dict"])
+        except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+            raise not_a_model_file(path, "QModel", exc) from exc
         model.net.eval()
         model.history = payload.get("history", [])
         return model

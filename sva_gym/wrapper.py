@@ -189,6 +189,12 @@ class SearchWrapper(gym.Wrapper):
         ):
             if not isinstance(value, int | np.integer) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        for name, value in (("gamma", gamma), ("c_puct", c_puct)):
+            if (isinstance(value, bool | np.bool_)
+                    or not isinstance(value, int | float | np.integer | np.floating)
+                    or not math.isfinite(value)):
+                valid = "in [0, 1]" if name == "gamma" else ">= 0"
+                raise ValueError(f"{name} must be a finite number {valid}, got {value!r}")
         if not 0.0 <= gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {gamma}")
         if c_puct < 0:
