@@ -341,7 +341,13 @@ def _cmd_search(args: argparse.Namespace) -> int:
           f"per-job timings (env, policy, bookkeeping) in {args.out}/_sva_run/jobs/")
     if sm.failed:
         print(f"{len(sm.failed)} jobs failed (see {args.out}/_sva_run/logs/): {sm.failed[:10]}; "
-              "run the same command again to retry them", file=sys.stderr)
+              "run the same command again to retry them (an error that recurs, such as a policy "
+              "proposing invalid actions, needs the policy or env fixed first)", file=sys.stderr)
+        return 1
+    if not sm.ok:
+        print(f"the search collected no samples ({len(sm.empty)} finished jobs gave none); "
+              "every episode ended before a search succeeded: check the policy and env "
+              f"(logs in {args.out}/_sva_run/logs/)", file=sys.stderr)
         return 1
     return 0
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import time
 import traceback
@@ -24,15 +25,30 @@ from typing import Any
 import numpy as np
 
 from sva_gym.dataset import DatasetInfo, Sample
-from sva_gym.errors import PolicyError
+from sva_gym.errors import EnvError, PolicyError, SvaError
 
 __all__ = [
     "JobOutput",
     "JobSpec",
     "SearchSettings",
     "make_jobs",
+    "preflight_job",
     "run_job",
 ]
+
+_CHOICES = {
+    "rollout_horizon": ("leaf", "root"),
+    "prior": ("auto", "log_prob", "frequency", "uniform"),
+    "on_env_error": ("fail_branch", "raise"),
+}
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _whole(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
 @dataclass(frozen=True)
@@ -60,6 +76,41 @@ class SearchSettings:
     on_env_error: str = "fail_branch"
     """'fail_branch' (a failing simulator branch is marked failed) or 'raise'."""
 
+    def __post_init__(self) -> None:
+        """Check every setting, so a bad one fails before a run writes anything.
+
+        Raises:
+            ValueError: naming the setting (and its ``sva search`` flag) and what it must be.
+        """
+        for name, low in (("num_candidates", 1), ("num_simulations", 1), ("rollout_depth", 0)):
+            value = getattr(self, name)
+            if not _whole(value) or value < low:
+                raise ValueError(f"{name} ({_flag(name)}) must be a whole number >= {low}, "
+                                 f"got {value!r}")
+        if self.max_decisions is not None and (not _whole(self.max_decisions)
+                                               or self.max_decisions < 1):
+            raise ValueError(f"max_decisions (--max-decisions) must be a whole number >= 1 or "
+                             f"None (run each episode to its end), got {self.max_decisions!r}")
+        for name, ok, what in (("gamma", lambda v: 0.0 <= v <= 1.0, "a number in [0, 1]"),
+                               ("c_puct", lambda v: v >= 0.0, "a finite number >= 0")):
+            value = getattr(self, name)
+            if (isinstance(value, bool) or not isinstance(value, int | float | np.number)
+                    or not math.isfinite(value) or not ok(value)):
+                raise ValueError(f"{name} ({_flag(name)}) must be {what}, got {value!r}")
+        for name, choices in _CHOICES.items():
+            if getattr(self, name) not in choices:
+                raise ValueError(f"unknown {name} ({_flag(name)}) {getattr(self, name)!r}; "
+                                 f"expected one of {', '.join(map(repr, choices))}")
+        from sva_gym.rollout import success_fn
+
+        if not isinstance(self.success, str):
+            raise ValueError(f"success (--success) must be one of 'info', 'survive', 'terminate' "
+                             f"(a name: jobs are stored as JSON), got {self.success!r}")
+        try:
+            success_fn(self.success)
+        except ValueError as exc:
+            raise ValueError(f"--success: {exc}") from None
+
 
 @dataclass(frozen=True)
 class JobSpec:
@@ -86,6 +137,18 @@ class JobSpec:
     task: str | None = None
     policy_seed: int = 0
     settings: SearchSettings = SearchSettings()
+
+    def __post_init__(self) -> None:
+        """Check the seeds and index (reset and policy seeds must be whole numbers >= 0)."""
+        if not _whole(self.index) or self.index < 0:
+            raise ValueError(f"a job's index must be a whole number >= 0, got {self.index!r}")
+        for name, flag in (("seed", "--seeds"), ("policy_seed", "--policy-seed")):
+            value = getattr(self, name)
+            if not _whole(value) or value < 0:
+                raise ValueError(f"{name} ({flag}) must be a whole number >= 0 (Gymnasium and "
+                                 f"numpy seeds cannot be negative), got {value!r}")
+        if not isinstance(self.settings, SearchSettings):
+            raise TypeError(f"settings must be a SearchSettings, got {type(self.settings).__name__}")
 
     @property
     def name(self) -> str:
@@ -148,6 +211,10 @@ def make_jobs(
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("make_jobs needs at least one seed")
+    negative = [s for s in seeds if s < 0]
+    if negative:
+        raise ValueError(f"seeds (--seeds) must be >= 0 (Gymnasium reset seeds cannot be "
+                         f"negative), got {negative[:5]}")
     jobs = []
     for task in tasks or [None]:
         kwargs = dict(env_kwargs or {})
@@ -219,6 +286,89 @@ def _progress_writer(path: str | None, wrapper: Any) -> Callable[[int], None]:
     return write
 
 
+def preflight_job(job: JobSpec) -> None:
+    """Build ``job``'s env, policy and search wrapper once, then close the env.
+
+    No reset and no search: a cheap check, run by the driver before it writes
+    anything, that the env spec, its keyword arguments (a task included), the
+    policy factory and the settings work together, so a mistake raises one
+    clear error instead of failing every job.
+
+    Raises:
+        EnvError: the env could not be built (the message names the spec and kwargs).
+        PolicyError: the policy could not be built or breaks the ``sample`` contract.
+        SvaError: another sva-gym error (e.g. an env that cannot be snapshotted).
+    """
+    from sva_gym.cli import make_env, make_policy
+    from sva_gym.wrapper import SearchWrapper
+
+    s = job.settings
+    where = f"{job.env!r}" + (f" with kwargs {json.dumps(job.env_kwargs, sort_keys=True)}"
+                              if job.env_kwargs else "")
+    hint = "check --env and --env-kwargs" + (", --tasks and --task-kwarg" if job.task else "")
+    try:
+        env = make_env(job.env, job.env_kwargs)
+    except EnvError as exc:
+        raise EnvError(f"{exc}; {hint}") from exc
+    except SvaError:
+        raise  # e.g. DependencyNotInstalled: its message is the advice
+    except Exception as exc:  # noqa: BLE001 - any factory error: one clear message
+        raise EnvError(f"cannot build the env {where}: {type(exc).__name__}: {exc}; {hint}") from exc
+    try:
+        try:
+            policy = make_policy(job.policy, env)
+        except SvaError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - any factory error: one clear message
+            raise PolicyError(f"cannot build the policy {job.policy!r} for the env {where}: "
+                              f"{type(exc).__name__}: {exc}; check --policy") from exc
+        SearchWrapper(
+            env, policy, num_candidates=s.num_candidates, num_simulations=s.num_simulations,
+            rollout_depth=s.rollout_depth, rollout_horizon=s.rollout_horizon, prior=s.prior,
+            gamma=s.gamma, c_puct=s.c_puct, dataset=None, task=job.task,
+            on_env_error=s.on_env_error,
+        )
+    finally:
+        with contextlib.suppress(Exception):
+            env.close()
+
+
+def _invalid_action(wrapper: Any, why: BaseException) -> PolicyError | None:
+    """A :class:`PolicyError` when the policy proposes, at the wrapper's current state,
+    an action outside a discrete action space, else None.
+
+    Asked only after the search failed (every root candidate failed, or the env raised):
+    it samples the policy once more, so it never changes a job's samples.
+    """
+    import gymnasium as gym
+
+    from sva_gym.rollout import as_candidates
+
+    space = wrapper.env.action_space
+    if not isinstance(space, gym.spaces.Discrete | gym.spaces.MultiDiscrete
+                      | gym.spaces.MultiBinary):
+        return None  # Box actions out of bounds are the env's to clip
+    obs = wrapper._obs
+    try:
+        cands = as_candidates(wrapper.policy.sample(obs, wrapper.num_candidates),
+                              wrapper.num_candidates, wrapper.action_shape)
+    except Exception:  # noqa: BLE001 - a policy that raises now is reported as it was
+        return None
+    nd = len(wrapper.action_shape)
+    for cand in cands:
+        for action in [cand] if np.ndim(cand) == nd else list(cand):
+            if not space.contains(action):
+                shown = np.asarray(action).tolist()
+                err = PolicyError(
+                    f"the policy proposed action {shown!r}, which is not in {space}; make "
+                    f"policy.sample(obs, n) return actions of the env's action space (the search "
+                    f"failed: {type(why).__name__}: {why})"
+                )
+                err.obs = obs
+                return err
+    return None
+
+
 def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
     """Build the job's env and policy, run its searched episode, return the samples.
 
@@ -231,7 +381,6 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
     """
     from sva_gym.cli import make_env, make_policy
     from sva_gym.dataset import ValueDataset
-    from sva_gym.errors import EnvError
     from sva_gym.rollout import Episode, success_fn
     from sva_gym.wrapper import SearchWrapper, _search_episode
 
@@ -261,9 +410,19 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
         try:
             _search_episode(wrapper, ep, s.max_decisions, report)
         except EnvError as exc:
+            bad = _invalid_action(wrapper, exc)
+            if bad is not None:  # not the env's failure: the policy broke the action contract
+                raise bad from exc
             out.status = "env_failed"
             out.error = str(exc)
             log.append(f"episode stopped at decision {ep.decisions}: {exc}")
+        except SvaError:
+            raise
+        except Exception as exc:  # on_env_error="raise": what env.step raised
+            bad = _invalid_action(wrapper, exc)
+            if bad is not None:
+                raise bad from exc
+            raise
         ep.success = bool(success_fn(s.success)(ep))
         out.episode = {"seed": job.seed, "success": ep.success, "return": ep.episode_return,
                        "length": ep.length, "decisions": ep.decisions, "terminated": ep.terminated,

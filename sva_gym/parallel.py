@@ -14,9 +14,18 @@ The job and running it live in :mod:`sva_gym.jobs`, the ways to run many in
 Only the driver writes. Each finished job becomes one dataset shard named
 after the job (``part-<index>.parquet``, written atomically), then a record
 ``_sva_run/jobs/job-<index>.json``; a job counts as done only once its record
-exists. Killing the driver or a worker at any moment therefore loses at most
-the jobs in flight, and running the same command again finishes the rest
-without losing or duplicating a sample::
+exists. Before it writes a job's shard the driver leaves a marker
+``_sva_run/writing/job-<index>.json``, removed once the record exists; on resume
+it deletes only the shards of unfinished jobs with a marker (and a shard of
+another episode is refused, never deleted). Killing the driver or a
+worker at any moment therefore loses at most the jobs in flight, and running
+the same command again finishes the rest without losing or duplicating a sample.
+
+Nothing is written before the run is known to be sound: the settings are
+checked, ``out`` must be new, empty or an earlier run of the same jobs (a
+folder with other files, e.g. a dataset saved by ``ValueDataset.save``, is
+refused untouched), and the first job's env and policy are built once
+(:func:`sva_gym.jobs.preflight_job`)::
 
     out/
       _sva_dataset.json            the dataset manifest
@@ -25,6 +34,7 @@ without losing or duplicating a sample::
         config.json                the resolved jobs and settings
         lock                       held (flock) by the running driver
         jobs/job-00000.json        status, samples, episode, timings, failures
+        writing/job-00001.json     the driver is writing this job's shard (until its record exists)
         logs/job-00000.log         the job's log
         progress/job-00004         env steps so far of a running job (for the progress bar)
         failures/job-00003-obs.npz the observation a policy raised on
@@ -52,7 +62,7 @@ import numpy as np
 from sva_gym.backends import _BACKENDS
 from sva_gym.dataset import DatasetWriter
 from sva_gym.errors import DatasetError, SvaError
-from sva_gym.jobs import JobOutput, JobSpec, SearchSettings, make_jobs, run_job
+from sva_gym.jobs import JobOutput, JobSpec, SearchSettings, make_jobs, preflight_job, run_job
 
 __all__ = [
     "JobOutput",
@@ -68,6 +78,7 @@ RUN_DIR = "_sva_run"
 CONFIG_FORMAT = "sva-gym/search-run"
 CONFIG_VERSION = 1
 FINISHED = ("ok", "env_failed")  # statuses whose shard is final; "error" is retried on resume
+PROTOCOL = "writing-markers"  # config.json's "shards" key: the run leaves writing/ markers
 
 
 @dataclass
@@ -86,14 +97,27 @@ class RunSummary:
     session_env_steps: int = 0
     session_cpu_seconds: float = 0.0
     resumed: int = 0
+    empty: list[int] = dataclasses.field(default_factory=list)
+    """Finished jobs that gave no sample (their episode failed before a search succeeded)."""
 
     @property
     def complete(self) -> bool:
+        """Every job is done (``ok`` or ``env_failed``)."""
         return self.done == self.jobs
+
+    @property
+    def ok(self) -> bool:
+        """The run succeeded: every job is done and it collected at least one sample.
+
+        False for a run with failed or unfinished jobs, and for a complete run
+        whose every job gave no sample; a command should then exit non-zero.
+        """
+        return self.complete and self.samples > 0
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["complete"] = self.complete
+        d["ok"] = self.ok
         return d
 
 
@@ -106,13 +130,68 @@ def _atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    return out
+
+
+def _jobs_difference(old: list[Any], new: list[dict[str, Any]]) -> str | None:
+    """What differs between the stored run's jobs and this command's, in words (None: same).
+
+    >>> _jobs_difference([{"seed": 0}, {"seed": 1}], [{"seed": 0}] * 4)
+    'the stored run has 2 jobs, this command has 4; job 1 differs in seed: stored 1, this command 0'
+    """
+    if old == new:
+        return None
+    parts = []
+    if len(old) != len(new):
+        parts.append(f"the stored run has {len(old)} jobs, this command has {len(new)}")
+    first = next((i for i, (a, b) in enumerate(zip(old, new, strict=False)) if a != b), None)
+    if first is not None:
+        a, b = _flatten(old[first]), _flatten(new[first])
+        keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        shown = ", ".join(f"{k}: stored {a.get(k)!r}, this command {b.get(k)!r}" for k in keys[:3])
+        parts.append(f"job {first} differs in {shown}" + (f" (and {len(keys) - 3} more)"
+                                                         if len(keys) > 3 else ""))
+    return "; ".join(parts)
+
+
+def _check_out(root: Path) -> None:
+    """Refuse (touching nothing) an ``out`` that is not a directory, or one that holds
+    files but no run record: this machinery did not create it."""
+    if root.exists() and not root.is_dir():
+        raise DatasetError(f"{root} exists and is not a directory; give --out a new or empty "
+                           "directory (nothing was written)")
+    if not root.is_dir() or (root / RUN_DIR / "config.json").is_file():
+        return
+    others = sorted(p.name for p in root.iterdir() if p.name != RUN_DIR)
+    if others:
+        shown = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
+        what = ("a dataset" if any(n.startswith("part-") or n == "_sva_dataset.json"
+                                   for n in others) else "files")
+        raise DatasetError(
+            f"{root} already holds {what} ({shown}) but no `sva search` run record "
+            f"({RUN_DIR}/config.json), so it was not made by this command; it is left untouched. "
+            "Collect into a new or empty --out directory (and combine datasets after, e.g. by "
+            "loading both)"
+        )
+
+
 class _RunDir:
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, *, create: bool = True):
         self.out = out
         self.root = out / RUN_DIR
-        for sub in ("jobs", "logs", "failures", "workers", "progress"):
-            (self.root / sub).mkdir(parents=True, exist_ok=True)
+        if create:
+            self.create()
         self._lock_file = None
+
+    def create(self) -> None:
+        for sub in ("jobs", "writing", "logs", "failures", "workers", "progress"):
+            (self.root / sub).mkdir(parents=True, exist_ok=True)
 
     def lock(self) -> None:
         import fcntl
@@ -140,6 +219,10 @@ class _RunDir:
     def record(self, index: int) -> Path:
         return self.root / "jobs" / f"job-{index:05d}.json"
 
+    def marker(self, index: int) -> Path:
+        """Exists while the driver writes the job's shard, until the job's record exists."""
+        return self.root / "writing" / f"job-{index:05d}.json"
+
     def read_record(self, index: int) -> dict[str, Any] | None:
         p = self.record(index)
         if not p.is_file():
@@ -149,36 +232,93 @@ class _RunDir:
         except (OSError, ValueError):
             return None
 
-    def check_config(self, jobs: list[JobSpec], extra: dict[str, Any]) -> None:
+    def stored_config(self) -> dict[str, Any] | None:
+        """The stored ``config.json`` (None: there is none)."""
         path = self.root / "config.json"
-        body = {"format": CONFIG_FORMAT, "version": CONFIG_VERSION,
-                "jobs": [j.to_json() for j in jobs], **extra}
-        if path.is_file():
+        if not path.is_file():
+            return None
+        try:
             old = json.loads(path.read_text())
-            if old.get("jobs") != body["jobs"]:
-                first = next((i for i, (a, b) in enumerate(zip(old.get("jobs", []), body["jobs"],
-                                                                strict=False)) if a != b), None)
-                raise DatasetError(
-                    f"{self.out} holds a run with other jobs or settings ({len(old.get('jobs', []))}"
-                    f" jobs, first difference at job {first}); resume it with the same command "
-                    "or collect into a new --out directory"
-                )
-        _atomic_write_text(path, json.dumps(body, indent=1, sort_keys=True) + "\n")
+        except (OSError, ValueError) as exc:
+            raise DatasetError(f"cannot read the run record {path}: {exc}; collect into a new "
+                               "--out directory (nothing was changed)") from None
+        if not isinstance(old, dict) or not isinstance(old.get("jobs"), list):
+            raise DatasetError(f"{path} is not an `sva search` run record; collect into a new "
+                               "--out directory (nothing was changed)")
+        return old
 
-    def clean_partial(self, jobs: list[JobSpec]) -> None:
-        """Remove what a killed driver left half-done: temporary files, shards without a record."""
+    def compare_config(self, jobs: list[JobSpec]) -> dict[str, Any] | None:
+        """Raise if the stored run has other jobs; return the stored config (None: new run)."""
+        old = self.stored_config()
+        if old is not None:
+            diff = _jobs_difference(old["jobs"], [j.to_json() for j in jobs])
+            if diff is not None:
+                raise DatasetError(
+                    f"{self.out} holds a run with other jobs or settings ({diff}); resume it with "
+                    "the same command or collect into a new --out directory (nothing was changed)"
+                )
+        return old
+
+    def check_config(self, jobs: list[JobSpec], extra: dict[str, Any]) -> bool:
+        """Compare with the stored run (if any) and write ``config.json``.
+
+        Returns whether the stored run predates ``writing/`` markers (a legacy run).
+        """
+        old = self.compare_config(jobs)
+        legacy = old is not None and old.get("shards") != PROTOCOL
+        body = {"format": CONFIG_FORMAT, "version": CONFIG_VERSION, "shards": PROTOCOL,
+                "jobs": [j.to_json() for j in jobs], **extra}
+        _atomic_write_text(self.root / "config.json",
+                           json.dumps(body, indent=1, sort_keys=True) + "\n")
+        return legacy
+
+    def clean_partial(self, jobs: list[JobSpec], *, legacy: bool = False) -> None:
+        """Remove what a killed driver left half-done: temporary files, and the shards of
+        unfinished jobs with a ``writing/`` marker.
+
+        Only a shard this run's markers say it started writing is deleted, and only
+        after checking it holds that job's episode; any other shard is left alone
+        (``legacy``: a run from before the markers, whose shards of unfinished jobs
+        count as started). A marked shard that does not hold its job's episode is refused.
+        """
         for p in list(self.out.glob(".part-*.parquet.tmp-*")) + list(self.root.rglob(".*.tmp-*")):
             with contextlib.suppress(OSError):
                 p.unlink()
         for job in jobs:
+            shard, marker = self.out / job.shard, self.marker(job.index)
             rec = self.read_record(job.index)
-            shard = self.out / job.shard
-            if shard.exists() and (rec is None or rec.get("status") not in FINISHED):
+            finished = rec is not None and rec.get("status") in FINISHED
+            if shard.exists() and not finished and (marker.exists() or legacy):
+                if not _shard_holds(shard, job):
+                    raise DatasetError(
+                        f"{shard} holds samples of another episode than {job.name} (seed "
+                        f"{job.seed}), which was writing it when the run stopped; it was not "
+                        f"written by this run, so it is left in place. Move it out of {self.out} "
+                        "and run the same command again"
+                    )
                 shard.unlink()
+            with contextlib.suppress(FileNotFoundError):
+                marker.unlink()
         for sub in ("workers", "progress"):
             for p in (self.root / sub).iterdir():
                 with contextlib.suppress(OSError):
                     p.unlink()
+
+    def pending(self, jobs: list[JobSpec]) -> list[JobSpec]:
+        """The jobs whose record does not say they are done."""
+        recs = {j.index: self.read_record(j.index) for j in jobs}
+        return [j for j in jobs if (recs[j.index] or {}).get("status") not in FINISHED]
+
+
+def _shard_holds(shard: Path, job: JobSpec) -> bool:
+    """Whether every sample of ``shard`` is from ``job``'s episode (index and reset seed)."""
+    try:
+        import pyarrow.parquet as pq
+
+        table = pq.read_table(shard, columns=["episode", "seed"]).to_pydict()
+    except Exception:  # noqa: BLE001 - unreadable: not a shard this run wrote (writes are atomic)
+        return False
+    return (set(table["episode"]) <= {job.index}) and (set(table["seed"]) <= {job.seed})
 
 
 def run_jobs(
@@ -211,30 +351,57 @@ def run_jobs(
 
     Returns:
         A :class:`RunSummary`. Jobs that raised are listed in ``failed`` (their logs
-        say why) and are retried by the next run.
+        say why) and are retried by the next run; ``summary.ok`` is False unless every
+        job is done and the run collected samples.
+
+    Raises:
+        ValueError, SvaError: before anything is written under ``out``, for bad
+            arguments, an ``out`` this machinery did not create (e.g. a saved
+            dataset), a stored run with other jobs, or a first job whose env or
+            policy cannot be built (:func:`~sva_gym.jobs.preflight_job`).
     """
     from tqdm.auto import tqdm
 
     echo = echo or print
+    jobs = list(jobs)
+    if not jobs:
+        raise ValueError("run_jobs needs at least one job (see make_jobs)")
+    if not all(isinstance(j, JobSpec) for j in jobs):
+        raise TypeError("run_jobs takes JobSpec jobs (see make_jobs)")
     jobs = sorted(jobs, key=lambda j: j.index)
     if len({j.index for j in jobs}) != len(jobs):
         raise ValueError("job indices must be distinct")
     if workers < 0:
         raise ValueError(f"workers must be >= 0, got {workers}")
+    if max_retries < 0:
+        raise ValueError(f"max_retries must be >= 0, got {max_retries}")
     if backend not in ("process", "ray"):
         raise ValueError(f"unknown backend {backend!r}; expected one of 'process', 'ray'")
     root = Path(out)
-    if root.exists() and not root.is_dir():
-        raise DatasetError(f"{root} exists and is not a directory")
+    # every check that can fail on bad input runs before anything under ``out`` is created
+    _check_out(root)
+    probe = _RunDir(root, create=False)
+    todo = jobs if probe.compare_config(jobs) is None else probe.pending(jobs)
+    if todo:  # build one env and policy (no search): a bad env, task or policy fails here
+        preflight_job(todo[0])
     run = _RunDir(root)
     run.lock()
     t_start = time.perf_counter()
     try:
-        run.check_config(jobs, {"backend": backend, "workers": workers, **(config or {})})
-        run.clean_partial(jobs)
+        legacy = run.check_config(jobs, {"backend": backend, "workers": workers, **(config or {})})
+        run.clean_partial(jobs, legacy=legacy)
         records = {j.index: run.read_record(j.index) for j in jobs}
         done = {i for i, r in records.items() if r is not None and r.get("status") in FINISHED}
         pending = [j for j in jobs if j.index not in done]
+        taken = [j.shard for j in pending if (root / j.shard).exists()]
+        if taken:  # clean_partial removed this run's own partial shards: these are not its
+            raise DatasetError(
+                f"{root} holds {', '.join(taken[:3])}{' ...' if len(taken) > 3 else ''}, the "
+                f"shard name of {'a job' if len(taken) == 1 else 'jobs'} still to run, but this "
+                f"run did not write {'it' if len(taken) == 1 else 'them'}, so "
+                f"{'it is' if len(taken) == 1 else 'they are'} left in place; move "
+                f"{'it' if len(taken) == 1 else 'them'} out of {root} and run the same command again"
+            )
         if done:
             echo(f"resuming {root}: {len(done)}/{len(jobs)} jobs already done")
         bar = tqdm(total=len(jobs), initial=len(done), desc="search", unit="job",
@@ -242,20 +409,25 @@ def run_jobs(
         samples = sum(records[i].get("samples", 0) for i in done)
         session_steps, session_cpu = 0, 0.0
         failed: list[int] = []
+        errors: dict[str, list[str]] = {}  # error text -> the jobs that failed with it
         writer: DatasetWriter | None = None
         by_index = {j.index: j for j in jobs}
-        progress = run.root / "progress"
+        progress_dir = run.root / "progress"
         kind = "inline" if workers == 0 else backend
+
+        def say(m: str) -> None:
+            bar.write(m) if progress else echo(m)
+
         stream = _BACKENDS[kind](
             pending, workers=max(workers, 1), max_retries=max_retries, address=address,
-            pid_dir=str(run.root / "workers"), mp_context=mp_context, progress_dir=str(progress),
-            log=lambda m: (bar.write(m) if progress else echo(m)),
+            pid_dir=str(run.root / "workers"), mp_context=mp_context,
+            progress_dir=str(progress_dir), log=say,
         )
         t_session = time.perf_counter()
         try:
             for item in stream:
                 if item is None:  # a tick: add the steps of the jobs still running
-                    live = session_steps + _running_steps(progress)
+                    live = session_steps + _running_steps(progress_dir)
                     rate = live / max(time.perf_counter() - t_session, 1e-9)
                     bar.set_postfix(samples=samples, steps_per_s=f"{rate:.0f}", failed=len(failed))
                     continue
@@ -268,21 +440,31 @@ def run_jobs(
                 if out_.samples:
                     if writer is None:
                         writer = DatasetWriter(root, info=out_.info, append=True)
+                    if (root / job.shard).exists():  # clean_partial removed this run's own
+                        raise DatasetError(
+                            f"{root / job.shard} exists but this run did not write it, so it "
+                            f"is left in place; move it out of {root} and run the same command "
+                            "again"
+                        )
+                    _mark_writing(run, job)
                     writer.write(out_.samples, name=job.shard)
                 _commit(run, job, out_)
                 with contextlib.suppress(OSError):
-                    (progress / job.name).unlink()
+                    (progress_dir / job.name).unlink()
                 if out_.status in FINISHED:
                     samples += len(out_.samples)
                     bar.update(1)
                 else:
                     failed.append(job.index)
-                    msg = f"{job.name} failed: {out_.error} (log: {run.root / 'logs' / job.name}.log)"
-                    bar.write(msg) if progress else echo(msg)
+                    same = errors.setdefault(str(out_.error), [])
+                    same.append(job.name)
+                    if len(same) == 1:  # an error repeated by later jobs is summed up at the end
+                        say(f"{job.name} failed: {out_.error} "
+                            f"(log: {run.root / 'logs' / job.name}.log)")
                 session_steps += int(out_.stats.get("env_steps", 0)) + int(
                     out_.episode.get("length", 0))
                 session_cpu += out_.cpu_seconds
-                live = session_steps + _running_steps(progress)
+                live = session_steps + _running_steps(progress_dir)
                 rate = live / max(time.perf_counter() - t_session, 1e-9)
                 bar.set_postfix(samples=samples, steps_per_s=f"{rate:.0f}", failed=len(failed))
         except KeyboardInterrupt:
@@ -293,6 +475,12 @@ def run_jobs(
                  "run the same command again to resume")
             raise
         bar.close()
+        for names in errors.values():
+            if len(names) > 1:
+                more = len(names) - 1
+                shown = ", ".join(names[1:6]) + (", ..." if more > 5 else "")
+                echo(f"{more} more job{'s' if more > 1 else ''} failed with the same error "
+                     f"({shown}; logs in {run.root / 'logs'})")
         summary = _summarise(run, jobs, time.perf_counter() - t_start)
         summary.failed = sorted(failed)
         summary.session_env_steps, summary.session_cpu_seconds = session_steps, session_cpu
@@ -315,6 +503,12 @@ def _running_steps(progress: Path) -> int:
     return total
 
 
+def _mark_writing(run: _RunDir, job: JobSpec) -> None:
+    """Mark that ``job``'s shard is about to be written: a shard left so is this run's."""
+    body = {"index": job.index, "shard": job.shard, "pid": os.getpid()}
+    _atomic_write_text(run.marker(job.index), json.dumps(body) + "\n")
+
+
 def _commit(run: _RunDir, job: JobSpec, out: JobOutput) -> None:
     """Write a job's log, failure observation and record (the record last: it marks it done)."""
     (run.root / "logs" / f"{job.name}.log").write_text("\n".join(out.log) + "\n")
@@ -330,6 +524,8 @@ def _commit(run: _RunDir, job: JobSpec, out: JobOutput) -> None:
         "pid": out.pid, "job": job.to_json(),
     }
     _atomic_write_text(run.record(job.index), json.dumps(record, indent=1, default=str) + "\n")
+    with contextlib.suppress(FileNotFoundError):
+        run.marker(job.index).unlink()
 
 
 def _summarise(run: _RunDir, jobs: list[JobSpec], wall: float) -> RunSummary:
@@ -346,4 +542,5 @@ def _summarise(run: _RunDir, jobs: list[JobSpec], wall: float) -> RunSummary:
         episodes=len(fin),
         failed_branches=sum(int(r.get("stats", {}).get("failed_branches", 0)) for r in fin),
         wall_seconds=wall,
+        empty=[r["index"] for r in fin if not r.get("samples")],
     )
