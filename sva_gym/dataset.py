@@ -72,7 +72,7 @@ class Sample:
             the discount from the edge to where the rollout stopped, ``[T]``
             (``target`` = the mean over the edge's ``visits`` of returns that stop there).
         tail_obs: the observations where those rollouts stopped, ``[T, *obs_shape]``;
-            :func:`~sva_gym.targets.bootstrap_targets` adds a learned value of them.
+            :func:`~sva_gym.bootstrap.bootstrap_targets` adds a learned value of them.
     """
 
     obs: np.ndarray
@@ -334,11 +334,28 @@ def _pyarrow():
 
 def _read_manifest(root: Path) -> DatasetInfo:
     manifest = root / MANIFEST
+    if not root.exists():
+        raise FileNotFoundError(f"no dataset at {root} (nothing there); give the directory a "
+                                "`sva search --out` or ValueDataset.save wrote")
+    if not root.is_dir():
+        raise DatasetError(f"{root} is a file, not a dataset directory; give the directory a "
+                           "`sva search --out` or ValueDataset.save wrote")
     if not manifest.is_file():
+        if (root / "_sva_run" / "config.json").is_file():
+            raise DatasetError(
+                f"{root} holds a `sva search` run that has written no samples yet (no {MANIFEST}): "
+                f"its jobs failed, gave no samples or have not finished; see {root}/_sva_run/logs/"
+            )
         raise DatasetError(
             f"{root} is not an sva-gym dataset (no {MANIFEST}); save one with ValueDataset.save"
         )
-    meta = json.loads(manifest.read_text())
+    try:
+        meta = json.loads(manifest.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{manifest} is damaged (not JSON: {exc}); re-save or re-collect "
+                           "the dataset") from exc
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{manifest} is damaged (a JSON {type(meta).__name__}, not an object)")
     if meta.get("format") != FORMAT_NAME:
         raise DatasetError(f"{manifest}: format {meta.get('format')!r}, expected {FORMAT_NAME!r}")
     if meta.get("version") != FORMAT_VERSION:

@@ -297,6 +297,7 @@ class RestoreReport:
     env_id: str
     adapter: str
     checks: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)  # checks not run, each with its reason
     steps_compared: int = 0
     mismatch: Mismatch | None = None
     snapshot_us: float = math.nan
@@ -319,6 +320,7 @@ class RestoreReport:
         lines = [
             f"{self.env_id} [{self.adapter}]: {head} over {self.steps_compared} replayed steps "
             f"({', '.join(self.checks)})",
+            *([f"  skipped: {'; '.join(self.skipped)}"] if self.skipped else []),
             f"  snapshot {self.snapshot_us:.1f} us, restore {self.restore_us:.1f} us, "
             f"step {self.step_us:.1f} us",
         ]
@@ -386,6 +388,10 @@ def check_restore(
     replay), ``branches`` different random branches, a nested snapshot taken
     mid-way, and a snapshot a few steps before the time limit. Observations,
     rewards, ``terminated``, ``truncated`` and ``info`` are compared exactly.
+    The nested check needs the recorded steps to run 3 or more steps before the
+    episode ends, and the time-limit check needs the actions to survive to 5
+    steps before a ``TimeLimit``; a check that cannot run is listed, with its
+    reason, in ``report.skipped``.
 
     Args:
         env: the env to check (it is reset and stepped).
@@ -466,6 +472,9 @@ def check_restore(
             put(snap)
         if not replay(name, acts, outs):
             break
+    if report.mismatch is None and len(acts) <= 2:
+        report.skipped.append(f"nested (the episode ended {len(acts)} steps after the snapshot; "
+                              "it needs 3 or more: lower warmup)")
     if report.mismatch is None and len(acts) > 2:
         put(snap)
         half = len(acts) // 2
@@ -488,6 +497,9 @@ def check_restore(
             if out[2] or out[3]:
                 reached = False
                 break
+        if not reached:
+            report.skipped.append(f"near time limit (the episode ended before step {limit - 5} "
+                                  "of its time limit; check_restore(actions=...) can keep it going)")
         if reached:
             edge = take()
             edge_acts, edge_outs = record(10)

@@ -91,6 +91,25 @@ def test_unreadable_shard_is_named(tmp_path):
         sva_gym.ValueDataset.load(tmp_path / "d")
 
 
+def test_load_says_what_is_wrong_with_the_path(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no dataset at .*nosuch \\(nothing there\\)"):
+        sva_gym.ValueDataset.load(tmp_path / "nosuch")
+    (tmp_path / "f.txt").write_text("x")
+    with pytest.raises(sva_gym.DatasetError, match="is a file, not a dataset directory"):
+        sva_gym.ValueDataset.load(tmp_path / "f.txt")
+    (tmp_path / "run" / "_sva_run").mkdir(parents=True)
+    (tmp_path / "run" / "_sva_run" / "config.json").write_text("{}")
+    with pytest.raises(sva_gym.DatasetError, match="holds a `sva search` run that has written no samples"):
+        sva_gym.ValueDataset.load(tmp_path / "run")
+    make(2).save(tmp_path / "d")
+    (tmp_path / "d" / MANIFEST).write_text("{not json")
+    with pytest.raises(sva_gym.DatasetError, match="_sva_dataset.json is damaged \\(not JSON"):
+        sva_gym.ValueDataset.load(tmp_path / "d")
+    (tmp_path / "d" / MANIFEST).write_text("[1]")
+    with pytest.raises(sva_gym.DatasetError, match="damaged \\(a JSON list"):
+        sva_gym.ValueDataset.load(tmp_path / "d")
+
+
 def test_load_errors(tmp_path):
     with pytest.raises(sva_gym.DatasetError, match=r"is not an sva-gym dataset \(no _sva_dataset.json\)"):
         sva_gym.ValueDataset.load(tmp_path)

@@ -18,6 +18,19 @@ def test_classic_control_restores_bit_exactly(env_id):
     assert report.ok, str(report)
     assert report.adapter == "classic"
     assert "near time limit" in report.checks or env_id == "CartPole-v1"
+    assert set(report.checks) | {s.split(" (")[0] for s in report.skipped} >= {
+        "replay", "branch 1", "nested", "near time limit"}
+
+
+def test_checks_that_cannot_run_are_reported_with_their_reason():
+    # random actions end CartPole within ~10-40 steps: after a 30-step warmup the recorded
+    # horizon is too short to nest a snapshot in, and no episode reaches the time limit
+    report = sva_gym.check_restore(gym.make("CartPole-v1"), seed=0)
+    assert report.ok and "nested" not in report.checks
+    assert [s.split(" (")[0] for s in report.skipped] == ["nested", "near time limit"]
+    assert "lower warmup" in report.skipped[0] and "skipped: nested" in str(report)
+    assert sva_gym.check_restore(gym.make("CartPole-v1"), seed=0, warmup=5).checks[-2:] == [
+        "nested", "outer after nested"]
 
 
 def test_snapshot_covers_time_limit_and_rng():
