@@ -92,24 +92,25 @@ def _finite(text: str) -> float:
     return value
 
 
+def _finite_where(text: str, ok: Any, rule: str) -> float:
+    value = _finite(text)
+    if not ok(value):
+        raise argparse.ArgumentTypeError(f"{rule}, got {value}")
+    return value
+
+
 def non_negative_float(text: str) -> float:
     """An argparse type: a finite number >= 0 (lambdas, c_puct).
 
     >>> non_negative_float("0.5")
     0.5
     """
-    value = _finite(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+    return _finite_where(text, lambda v: v >= 0, "must be >= 0")
 
 
 def positive_float(text: str) -> float:
     """An argparse type: a finite number > 0 (learning rates)."""
-    value = _finite(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
+    return _finite_where(text, lambda v: v > 0, "must be > 0")
 
 
 def discount(text: str) -> float:
@@ -118,10 +119,14 @@ def discount(text: str) -> float:
     >>> discount("0.99")
     0.99
     """
-    value = _finite(text)
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"a discount must be in (0, 1], got {value}")
-    return value
+    return _finite_where(text, lambda v: 0 < v <= 1, "a discount must be in (0, 1]")
+
+
+def _items(text: str, item: Any, example: str) -> tuple:
+    parts = [x.strip() for x in text.split(",")]
+    if any(not x for x in parts):
+        raise argparse.ArgumentTypeError(f"expected comma-separated {example}, got {text!r}")
+    return tuple(item(x) for x in parts)
 
 
 def float_list(text: str) -> tuple[float, ...]:
@@ -130,10 +135,7 @@ def float_list(text: str) -> tuple[float, ...]:
     >>> float_list("0,0.1,2")
     (0.0, 0.1, 2.0)
     """
-    parts = [x.strip() for x in text.split(",")]
-    if not parts or any(not x for x in parts):
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers like 0,0.1,0.5, got {text!r}")
-    return tuple(non_negative_float(x) for x in parts)
+    return _items(text, non_negative_float, "numbers like 0,0.1,0.5")
 
 
 def int_list(text: str) -> tuple[int, ...]:
@@ -142,10 +144,7 @@ def int_list(text: str) -> tuple[int, ...]:
     >>> int_list("1,2,4")
     (1, 2, 4)
     """
-    parts = [x.strip() for x in text.split(",")]
-    if not parts or any(not x for x in parts):
-        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers like 1,2,4, got {text!r}")
-    return tuple(positive_int(x) for x in parts)
+    return _items(text, positive_int, "whole numbers like 1,2,4")
 
 
 def json_object(text: str) -> dict[str, Any]:
