@@ -274,11 +274,7 @@ def _check_dir_out(path: str | Path, flag: str, overwrite: bool) -> Path:
         raise FileExistsError(f"{flag} {out} already holds {held[:6]}{' ...' if len(held) > 6 else ''};"
                               " give a new directory, or pass --overwrite to replace the files "
                               "this command writes there")
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise FileExistsError(f"{flag} {out}: {parent} is a file, not a directory")
-            break
+    _check_parents(out, flag)
     return out
 
 
@@ -292,11 +288,14 @@ def _check_file_out(path: str | Path | None, flag: str, overwrite: bool) -> None
     if p.exists() and not overwrite:
         raise FileExistsError(f"{flag} {p} already exists; give a new path, or pass --overwrite "
                               "to replace it")
-    for parent in p.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise FileExistsError(f"{flag} {p}: {parent} is a file, not a directory")
-            break
+    _check_parents(p, flag)
+
+
+def _check_parents(path: Path, flag: str) -> None:
+    """The nearest existing parent of an output path must be a directory."""
+    parent = next((q for q in path.parents if q.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise FileExistsError(f"{flag} {path}: {parent} is a file, not a directory")
 
 
 # ------------------------------------------------------------------ commands
