@@ -83,6 +83,9 @@ def test_train_out_checks_come_before_training(tmp_path, capsys):
     assert main(["train", "--data", str(data), "--out", str(data), "--quiet"]) == 2
     assert "is a directory; give a file path" in capsys.readouterr().err
     assert _digest(data) == before  # no temporary file left behind
+    (tmp_path / "afile.txt").write_text("x")
+    assert main(["train", "--data", str(data), "--out", str(tmp_path / "afile.txt" / "m.pt")]) == 2
+    assert "afile.txt is a file, not a directory" in capsys.readouterr().err
     assert main(["train", "--data", str(data), "--out", str(tmp_path / "q.pt"), "--quiet",
                  "--min-visits", "1000"]) == 2
     err = capsys.readouterr().err
