@@ -307,7 +307,15 @@ def run_episode(
     max_decisions: int | None = None,
     on_decision: Callable[[int, Any, np.ndarray, Execution], None] | None = None,
 ) -> Episode:
-    """Reset ``env`` with ``seed`` and run ``choose(obs) -> candidate`` until the episode ends."""
+    """Reset ``env`` with ``seed`` and run ``choose(obs) -> candidate`` until the episode ends.
+
+    ``max_decisions`` (a whole number >= 1, or None for no cap) stops it earlier.
+    """
+    if max_decisions is not None and (isinstance(max_decisions, bool)
+                                      or not isinstance(max_decisions, int | np.integer)
+                                      or max_decisions < 1):
+        raise ValueError(f"max_decisions must be a whole number >= 1 or None (no cap), "
+                         f"got {max_decisions!r}")
     is_success = success_fn(success)
     action_shape, _ = candidate_layout(env.action_space)
     obs, _ = env.reset(seed=seed)

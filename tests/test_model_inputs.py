@@ -277,3 +277,15 @@ def test_search_wrapper_accepts_edge_weights():
     w = sva_gym.SearchWrapper(BanditEnv([0, 1]), RandomDiscrete(2), gamma=1, c_puct=np.float64(0))
     assert (w.gamma, w.c_puct) == (1.0, 0.0)
     assert math.isfinite(w.gamma)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, True, "3"])
+def test_run_episode_rejects_a_bad_decision_cap(bad):
+    import gymnasium as gym
+
+    from sva_gym.rollout import run_episode
+
+    with pytest.raises(ValueError, match=r"max_decisions must be a whole number >= 1 or None"):
+        run_episode(gym.make("CartPole-v1"), lambda obs: 0, seed=0, max_decisions=bad)
+    ep = run_episode(gym.make("CartPole-v1"), lambda obs: 0, seed=0, max_decisions=np.int64(3))
+    assert ep.decisions == 3
