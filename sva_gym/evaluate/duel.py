@@ -360,7 +360,7 @@ class _Judge:
         self.env: gym.Env | None = None
 
     def bind(self, env: gym.Env) -> None:
-        self.env, self.ndim = env, len(candidate_layout(env.action_space)[0])
+        self.env, self.action_shape = env, candidate_layout(env.action_space)[0]
 
     def start(self, task: str, seed: int, repeat: int, driver: str, stream: int) -> None:
         self.head, self.who, self.stream, self.t = (task, seed, repeat), driver, stream, 0
@@ -372,7 +372,7 @@ class _Judge:
             if self.common:
                 seed_policy(self.policy, derive_seed(self.stream, self.t, j + 1))
             g, _, reached = rollout_return(self.env, self.policy, cand, self.depth, self.gamma,
-                                            self.ndim)
+                                            self.action_shape)
             restore(self.env, root)
             g_sum, s_sum = g_sum + g, s_sum + float(reached)
         return g_sum / self.rollouts, s_sum / self.rollouts

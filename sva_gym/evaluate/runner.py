@@ -250,7 +250,7 @@ class OracleArm(_Timed):
 
     def bind(self, env: gym.Env) -> None:
         self.env = env
-        self.action_ndim = len(candidate_layout(env.action_space)[0])
+        self.action_shape = candidate_layout(env.action_space)[0]
 
     def choose(self, obs: Any) -> np.ndarray:
         if self.env is None:
@@ -262,7 +262,7 @@ class OracleArm(_Timed):
         best, best_key = 0, (-math.inf, -math.inf)
         for i, cand in enumerate(cands):
             g, steps, ok = rollout_return(self.env, self.policy, cand, self.depth, self.gamma,
-                                           self.action_ndim)
+                                           self.action_shape)
             self.lookahead_steps += steps
             restore(self.env, root)
             if (float(ok), g) > best_key:

@@ -3,8 +3,8 @@
 :class:`~sva_gym.search.wrapper.SearchWrapper` hands :func:`sva_gym.search.mcts.run_mcts`
 these callbacks. They restore and snapshot the env, sample the frozen policy's
 candidates (distinct, with their counts) and step them (chunks step by step),
-and run the leaf rollouts, timing each part in the wrapper's ``stats``. This is
-the search's hot path: the rollout loop is inlined.
+and run the leaf rollouts (:func:`~sva_gym.sim.rollout.policy_rollout`), timing
+each part in the wrapper's ``stats``.
 """
 
 from __future__ import annotations
@@ -22,12 +22,14 @@ from sva_gym.sim.rollout import (
     execute,
     finite_obs,
     nonfinite_reward,
+    policy_error,
+    policy_rollout,
     step_raised,
     success_in,
 )
 from sva_gym.sim.snapshots import Snapshot, restore, snapshot
 
-__all__ = ["EnvCallbacks", "policy_error", "unique_candidates"]
+__all__ = ["EnvCallbacks", "unique_candidates"]
 
 
 def unique_candidates(candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -201,19 +203,16 @@ class EnvCallbacks:
         self._goto(state)
         w = self
         depth = w.rollout_depth if decisions is None else decisions
-        g, disc, ended = 0.0, 1.0, False
         self.last_tail = None
-        if self.probe is not None:
-            for _ in range(depth):
-                ex = self._execute(self._sample(obs, 1)[0])
-                g += disc * ex.reward
-                disc *= w.gamma**ex.steps
-                obs = ex.obs
-                if ex.done:
-                    ended = True
-                    break
-        else:
-            g, obs, disc, ended = self._rollout(obs, depth)
+        try:
+            g, obs, disc, _, ended, _ = policy_rollout(
+                w.env, w.policy, obs, depth, action_shape=w.action_shape, gamma=w.gamma,
+                stats=w.stats, guard=self.guard, probe=self.probe)
+        except EnvError as exc:
+            if not self.guard:
+                raise
+            w.stats.add_failure(str(exc))
+            raise BranchFailed(str(exc)) from exc
         if self.guard and not finite_obs(obs):
             reason = "env returned a non-finite observation (NaN or inf) in a rollout"
             w.stats.add_failure(reason)
@@ -223,95 +222,6 @@ class EnvCallbacks:
         return g
 
 
-    def _rollout(self, obs: Any, depth: int) -> tuple[float, Any, float, bool]:
-        """The rollout loop of :meth:`evaluate`, inlined: same numbers, fewer Python calls.
-
-        Returns (return, last obs, gamma ** steps, whether the episode ended).
-
-        Rollouts are most of the search's env steps; with an 8 us env step the
-        call layers of ``_sample`` / ``_execute`` / ``execute`` cost as much as
-        the step. Chunks go through :meth:`_execute`.
-        """
-        w = self
-        st, policy, env, shape, gamma = w.stats, w.policy, w.env, w.action_shape, w.gamma
-        nd, guard, clock = len(shape), self.guard, time.perf_counter
-        one = (1, *shape)
-        ndarray, isfinite, add_reduce = np.ndarray, math.isfinite, np.add.reduce
-        g, disc, ended = 0.0, 1.0, False
-        pol_t = step_t = 0.0
-        calls = steps = 0
-        try:
-            for _ in range(depth):
-                t0 = clock()
-                try:
-                    raw = policy.sample(obs, 1)
-                except Exception as exc:
-                    pol_t += clock() - t0
-                    raise policy_error(exc, obs, 1) from exc
-                pol_t += clock() - t0
-                calls += 1
-                # as_candidates(raw, 1, shape)[0]; its fast-path test, inlined (one action of `shape`)
-                kind = raw.dtype.kind if type(raw) is ndarray and raw.shape == one else ""
-                if kind and (kind in "iub" or (kind == "f" and isfinite(add_reduce(raw, None)))):
-                    cand = raw[0]
-                else:
-                    try:
-                        cand = as_candidates(raw, 1, shape)[0]
-                    except PolicyError as exc:
-                        exc.obs = obs
-                        raise
-                    if _ndim(cand) != nd:  # a chunk
-                        ex = self._execute(cand)
-                        g += disc * ex.reward
-                        disc *= gamma**ex.steps
-                        obs = ex.obs
-                        if ex.done:
-                            ended = True
-                            break
-                        continue
-                t0 = clock()
-                try:
-                    obs, r, terminated, truncated, _ = env.step(cand)
-                except Exception as exc:
-                    step_t += clock() - t0
-                    steps += 1
-                    if not guard:
-                        raise
-                    reason = str(step_raised(exc, 0))
-                    st.add_failure(reason)
-                    raise BranchFailed(reason) from exc
-                step_t += clock() - t0
-                steps += 1
-                r = float(r)
-                if not math.isfinite(r):
-                    err = nonfinite_reward(r, 0)
-                    if not guard:
-                        raise err
-                    st.add_failure(str(err))
-                    raise BranchFailed(str(err)) from err
-                g += disc * (0.0 + r)
-                disc *= gamma  # gamma ** 1
-                if terminated or truncated:
-                    ended = True
-                    break
-        finally:
-            st.policy_seconds += pol_t
-            st.policy_calls += calls
-            st.step_seconds += step_t
-            st.env_steps += steps
-        return g, obs, disc, ended
-
-
 def _ndim(x: Any) -> int:
     """``np.ndim(x)``, without the call for arrays and numpy scalars."""
     return x.ndim if type(x) is np.ndarray or isinstance(x, np.generic) else np.ndim(x)
-
-
-def policy_error(exc: Exception, obs: Any, n: int) -> PolicyError:
-    """A :class:`PolicyError` for a policy that raised, carrying the offending ``obs``."""
-    if isinstance(exc, PolicyError):
-        err = exc
-    else:
-        err = PolicyError(f"policy.sample(obs, {n}) raised {type(exc).__name__}: {exc}")
-    err.obs = obs
-    return err

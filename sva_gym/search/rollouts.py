@@ -16,37 +16,30 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.data.dataset import DatasetInfo, Sample, ValueDataset, tail_fields
-from sva_gym.sim.rollout import as_candidates, candidate_layout, execute
+from sva_gym.sim.rollout import as_candidates, candidate_layout, execute, policy_rollout
 from sva_gym.sim.snapshots import restore, snapshot
 
 __all__ = ["collect_rollout_returns"]
 
 
 def rollout_return(env: gym.Env, policy: Any, first: np.ndarray, depth: int, gamma: float,
-                    action_ndim: int) -> tuple[float, int, bool]:
+                   action_shape: tuple[int, ...]) -> tuple[float, int, bool]:
     """Execute ``first`` then ``depth`` policy decisions; ``(discounted return, steps, success)``."""
-    g, steps, success, _ = _rollout(env, policy, first, depth, gamma, action_ndim)
+    g, steps, success, _ = _rollout(env, policy, first, depth, gamma, action_shape)
     return g, steps, success
 
 
 def _rollout(env: gym.Env, policy: Any, first: np.ndarray, depth: int, gamma: float,
-             action_ndim: int) -> tuple[float, int, bool, tuple[Any, float] | None]:
+             action_shape: tuple[int, ...]) -> tuple[float, int, bool, tuple[Any, float] | None]:
     """:func:`rollout_return`, plus where it stopped: ``(obs, gamma ** steps)``, or ``None``
     when the episode ended inside it."""
-    ex = execute(env, first, action_ndim=action_ndim, gamma=gamma)
-    g, disc, steps, success = ex.reward, gamma**ex.steps, ex.steps, ex.success
-    obs, done = ex.obs, ex.done
-    for _ in range(depth):
-        if done:
-            break
-        ex = execute(env, np.asarray(policy.sample(obs, 1))[0], action_ndim=action_ndim,
-                     gamma=gamma)
-        g += disc * ex.reward
-        disc *= gamma**ex.steps
-        steps += ex.steps
-        success = success or ex.success
-        obs, done = ex.obs, ex.done
-    return g, steps, success, None if done else (obs, disc)
+    ex = execute(env, first, action_ndim=len(action_shape), gamma=gamma)
+    if ex.done:
+        return ex.reward, ex.steps, ex.success, None
+    g, obs, disc, steps, ended, success = policy_rollout(
+        env, policy, ex.obs, depth, action_shape=action_shape, gamma=gamma, ret=ex.reward,
+        discount=gamma**ex.steps)
+    return g, ex.steps + steps, ex.success or success, None if ended else (obs, disc)
 
 
 def collect_rollout_returns(
@@ -103,7 +96,8 @@ def collect_rollout_returns(
             ends: list[list[tuple[float, Any]]] = [[] for _ in cands]
             for r in range(rollouts_per_decision):
                 i = r % len(cands)
-                g, steps, _, end = _rollout(env, policy, cands[i], rollout_depth, gamma, ndim)
+                g, steps, _, end = _rollout(env, policy, cands[i], rollout_depth, gamma,
+                                            action_shape)
                 steps_total += steps
                 sums[i] += g
                 counts[i] += 1

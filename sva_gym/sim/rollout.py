@@ -27,6 +27,8 @@ __all__ = [
     "execute",
     "finite_obs",
     "instability_probe",
+    "policy_error",
+    "policy_rollout",
     "run_episode",
     "success_fn",
 ]
@@ -270,6 +272,138 @@ def execute(
         if terminated or truncated:
             break
     return Execution(obs, total, raw, steps, bool(terminated), bool(truncated), info, success)
+
+
+def policy_error(exc: Exception, obs: Any, n: int) -> PolicyError:
+    """A :class:`PolicyError` for a policy that raised, carrying the offending ``obs``."""
+    if isinstance(exc, PolicyError):
+        err = exc
+    else:
+        err = PolicyError(f"policy.sample(obs, {n}) raised {type(exc).__name__}: {exc}")
+    err.obs = obs
+    return err
+
+
+def policy_rollout(
+    env: gym.Env,
+    policy: Any,
+    obs: Any,
+    depth: int,
+    *,
+    action_shape: tuple[int, ...],
+    gamma: float,
+    stats: Any = None,
+    guard: bool = False,
+    probe: Callable[[], int] | None = None,
+    ret: float = 0.0,
+    discount: float = 1.0,
+) -> tuple[float, Any, float, int, bool, bool]:
+    """Roll the frozen policy ``depth`` decisions from ``obs``, one sample per decision.
+
+    The one look-ahead of the package: the search's leaf evaluation, the
+    "without MCTS" returns, the oracle and the duel all run it. Each decision is
+    ``policy.sample(obs, 1)[0]``, executed whole (a chunk step by step); it stops
+    early when the episode terminates or truncates.
+
+    Returns ``(discounted return, last obs, gamma ** steps, env steps, ended,
+    success)``: ``ended`` is true when the episode ended inside the rollout,
+    ``success`` when some step's info signalled success.
+
+    Args:
+        stats: an object with ``policy_seconds``, ``policy_calls``, ``step_seconds``
+            and ``env_steps`` attributes (the search's ``SearchStats``); they are
+            incremented, also when the rollout raises.
+        guard, probe: as for :func:`execute`; with ``guard`` an ``env.step`` that
+            raises becomes an :class:`EnvError`.
+        ret, discount: the return so far and its discount, when the rollout continues
+            one (the returned return and discount then include them).
+
+    Raises:
+        PolicyError: the policy raised or returned a malformed candidate.
+        EnvError: a NaN/inf reward (or, guarded, a step that raised or went unstable).
+
+    This is the search's hot path (rollouts are most of its env steps): with an
+    8 us env step the call layers of :func:`execute` cost as much as the step, so
+    single actions are stepped here and only chunks and probed steps go through
+    :func:`execute`.
+    """
+    shape = action_shape
+    nd, clock = len(shape), time.perf_counter
+    one = (1, *shape)
+    ndarray, isfinite, add_reduce = np.ndarray, math.isfinite, np.add.reduce
+    g, disc, ended, success = ret, discount, False, False
+    pol_t = 0.0
+    step_t = [0.0]
+    calls = steps = 0
+    try:
+        for _ in range(depth):
+            t0 = clock()
+            try:
+                raw = policy.sample(obs, 1)
+            except Exception as exc:
+                pol_t += clock() - t0
+                raise policy_error(exc, obs, 1) from exc
+            pol_t += clock() - t0
+            calls += 1
+            # as_candidates(raw, 1, shape)[0]; its fast-path test, inlined (one action of `shape`)
+            kind = raw.dtype.kind if type(raw) is ndarray and raw.shape == one else ""
+            if kind and (kind in "iub" or (kind == "f" and isfinite(add_reduce(raw, None)))):
+                cand = raw[0]
+            else:
+                try:
+                    cand = as_candidates(raw, 1, shape)[0]
+                except PolicyError as exc:
+                    exc.obs = obs
+                    raise
+            if probe is not None or _ndim(cand) != nd:  # a chunk, or a probed step
+                try:
+                    ex = execute(env, cand, action_ndim=nd, gamma=gamma, step_time=step_t,
+                                 guard=guard, probe=probe)
+                except EnvError as exc:
+                    steps += getattr(exc, "steps", 0) + 1
+                    raise
+                steps += ex.steps
+                g += disc * ex.reward
+                disc *= gamma**ex.steps
+                obs = ex.obs
+                success = success or ex.success
+                if ex.done:
+                    ended = True
+                    break
+                continue
+            t0 = clock()
+            try:
+                obs, r, terminated, truncated, info = env.step(cand)
+            except Exception as exc:
+                step_t[0] += clock() - t0
+                steps += 1
+                if not guard:
+                    raise
+                raise step_raised(exc, 0) from exc
+            step_t[0] += clock() - t0
+            steps += 1
+            r = float(r)
+            if not isfinite(r):
+                raise nonfinite_reward(r, 0)
+            g += disc * (0.0 + r)
+            disc *= gamma  # gamma ** 1
+            if info and not success:
+                success = success_in(info)
+            if terminated or truncated:
+                ended = True
+                break
+    finally:
+        if stats is not None:
+            stats.policy_seconds += pol_t
+            stats.policy_calls += calls
+            stats.step_seconds += step_t[0]
+            stats.env_steps += steps
+    return g, obs, disc, steps, ended, success
+
+
+def _ndim(x: Any) -> int:
+    """``np.ndim(x)``, without the call for arrays and numpy scalars."""
+    return x.ndim if type(x) is np.ndarray or isinstance(x, np.generic) else np.ndim(x)
 
 
 @dataclass
