@@ -46,7 +46,7 @@ def test_preference_scorer_root_only_round_trips(tmp_path):
     old = PreferenceScorer.load(tmp_path / "v1.pt")
     assert not old.root_only and old.labels == "value"
     torch.save({**data, "version": 4}, tmp_path / "v4.pt")
-    with pytest.raises(ValueError, match="format version 4; this sva-gym reads versions 1 to 3"):
+    with pytest.raises(ValueError, match="format version 4, this sva-gym reads version 1, 2, 3"):
         PreferenceScorer.load(tmp_path / "v4.pt")
 
 

@@ -1,5 +1,5 @@
-"""What every scorer shares: input checks, torch threads, the pairwise loss, and model files
-(atomic writes, one read path that names what is wrong with a file)."""
+"""What every scorer shares: the :class:`Scorer` base (fitted and shape checks, feature and
+target normalisation, versioned model files), torch threads and the pairwise loss."""
 
 from __future__ import annotations
 
@@ -7,17 +7,20 @@ import math
 import numbers
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
+from sva_gym.data.dataset import DatasetInfo
 from sva_gym.errors import DatasetError, import_torch
 
 __all__ = [
+    "Scorer",
     "check_candidates",
     "check_loss_weights",
     "describe_payload",
     "encode_inputs",
+    "feature_stats",
     "not_a_model_file",
     "pairwise_loss",
     "stacked_shape",
@@ -159,3 +162,118 @@ def encode_inputs(obs: np.ndarray, actions: np.ndarray, norm: dict[str, np.ndarr
     else:
         a = (a.astype(np.float64) - norm["act_mean"]) / norm["act_std"]
     return np.concatenate([o, a], axis=1).astype(np.float32)
+
+
+def feature_stats(obs: np.ndarray, actions: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Per-feature means and standard deviations (floored at 1e-6) of flattened observations
+    (``obs_mean``, ``obs_std``) and, when given, actions (``act_mean``, ``act_std``)."""
+    flat_o = obs.reshape(len(obs), -1)
+    norm = {"obs_mean": flat_o.mean(0), "obs_std": np.maximum(flat_o.std(0), 1e-6)}
+    if actions is not None:
+        flat_a = actions.reshape(len(actions), -1)
+        norm.update(act_mean=flat_a.mean(0), act_std=np.maximum(flat_a.std(0), 1e-6))
+    return norm
+
+
+class Scorer:
+    """The base of every scorer: :class:`~sva_gym.value.qmodel.QModel`,
+    :class:`~sva_gym.value.preference.PreferenceScorer` and
+    :class:`~sva_gym.value.transformer.model.TransformerQModel`.
+
+    It holds what they share: the fitted check, the shape checks of ``predict`` and
+    ``predict_batch`` against the shapes the scorer was fitted on (``info``), the
+    normalisation of features (``norm``) and of targets, and the model file
+    (:meth:`load` reads a file written by :meth:`write`, checking its format and
+    version). A subclass sets ``kind`` (its name in messages), ``FORMAT``, the
+    ``VERSIONS`` it reads, ``net`` once fitted, and implements ``from_payload``.
+    """
+
+    kind: ClassVar[str] = "Scorer"
+    FORMAT: ClassVar[str] = ""
+    VERSIONS: ClassVar[tuple[int, ...]] = (1,)
+    info: DatasetInfo | None
+    norm: dict[str, np.ndarray]
+    net: Any
+
+    # -- checks ---------------------------------------------------------------------------
+    def _require_fitted(self) -> None:
+        if self.net is None:
+            raise RuntimeError(
+                f"this {self.kind} is not fitted; call fit(dataset) or {self.kind}.load(path)"
+            )
+
+    def _check(self, what: str, got: tuple[int, ...], expected: tuple[int, ...]) -> None:
+        if tuple(got) != tuple(expected):
+            raise ValueError(
+                f"this {self.kind} was trained on {what} of shape {tuple(expected)}, got "
+                f"{tuple(got)}; use the scorer trained for this env and policy (or retrain it)"
+            )
+
+    def _state_inputs(self, obs: Any, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(obs, candidates)`` of one state as float64 arrays, checked against ``info``."""
+        self._require_fitted()
+        obs = np.asarray(obs, np.float64)
+        cands = np.asarray(candidates, np.float64)
+        self._check("observations", obs.shape, self.info.obs_shape)
+        check_candidates(cands, self.info.action_shape, self.kind)
+        self._check("candidates", cands.shape[1:], self.info.action_shape)
+        return obs, cands
+
+    def _pair_inputs(self, obs: Any, actions: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``N`` (observation, action) pairs as float64 arrays, checked against ``info``."""
+        self._require_fitted()
+        obs = np.asarray(obs, np.float64)
+        actions = np.asarray(actions, np.float64)
+        if obs.ndim == 0 or actions.ndim == 0 or len(obs) != len(actions) or len(obs) == 0:
+            raise ValueError(
+                f"{self.kind}.predict_batch needs N >= 1 observations "
+                f"{stacked_shape(self.info.obs_shape)} and as many actions "
+                f"{stacked_shape(self.info.action_shape)}, got arrays of shape {obs.shape} "
+                f"and {actions.shape}"
+            )
+        self._check("observations", obs.shape[1:], self.info.obs_shape)
+        self._check("actions", actions.shape[1:], self.info.action_shape)
+        return obs, actions
+
+    # -- normalisation ------------------------------------------------------------------
+    def _features(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``[N, in_dim]`` float32 inputs from ``[N, *obs_shape]`` and ``[N, *action_shape]``."""
+        return encode_inputs(obs, actions, self.norm, self.info.discrete_n)
+
+    def _denorm_heads(self, h: np.ndarray) -> np.ndarray:
+        """``[B, N]`` head values in target units from ``[N, B]`` normalised ones."""
+        return (h * float(self.norm["target_std"]) + float(self.norm["target_mean"])).T
+
+    # -- files ----------------------------------------------------------------------------
+    @classmethod
+    def _check_version(cls, payload: dict, path: Path) -> None:
+        version = payload.get("version", 1)
+        if version not in cls.VERSIONS:
+            reads = ", ".join(map(str, cls.VERSIONS))
+            raise DatasetError(
+                f"{path}: {cls.kind} format version {version}, this sva-gym reads "
+                f"version {reads}; save it again with this sva-gym, or install the sva-gym "
+                "that wrote it"
+            )
+
+    def write(self, payload: dict[str, Any], path: str | os.PathLike) -> Path:
+        """Write ``payload`` (plus this scorer's format and ``version``) atomically to ``path``."""
+        self._require_fitted()
+        return write_model_file({"format": self.FORMAT, **payload}, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, **kwargs: Any) -> Self:
+        """Read a file written by ``save`` (:func:`sva_gym.load_model` reads any scorer's file).
+
+        Raises:
+            FileNotFoundError: nothing at ``path`` (or a directory).
+            DatasetError: the file is not this kind of scorer's file, is damaged, or is of a
+                format version this sva-gym does not read.
+        """
+        path, payload = read_model_file(path, cls.kind, (cls.FORMAT,))
+        return cls.from_payload(payload, path, **kwargs)
+
+    @classmethod
+    def from_payload(cls, payload: dict, path: Path, **kwargs: Any) -> Self:
+        """The scorer held by a file's ``payload`` (read by :func:`read_model_file`)."""
+        raise NotImplementedError

@@ -37,12 +37,11 @@ from sva_gym.data.pairs import LABELS, preference_pairs
 from sva_gym.errors import DatasetError, import_torch
 from sva_gym.validation import check_bool, check_int, check_number
 from sva_gym.value.base import (
-    check_candidates,
-    encode_inputs,
+    Scorer,
+    feature_stats,
     not_a_model_file,
     pairwise_loss,
-    read_model_file,
-    write_model_file,
+    torch_threads,
 )
 
 __all__ = ["FORMAT", "PreferenceScorer"]
@@ -50,7 +49,7 @@ __all__ = ["FORMAT", "PreferenceScorer"]
 FORMAT = "sva-gym/preference"
 
 
-class PreferenceScorer:
+class PreferenceScorer(Scorer):
     """An MLP ``s(obs, action)`` trained on preference pairs from searched samples.
 
     Args:
@@ -71,6 +70,10 @@ class PreferenceScorer:
         seed: torch and sampling seed.
         num_threads: torch CPU threads (>= 1).
     """
+
+    kind = "PreferenceScorer"
+    FORMAT = FORMAT
+    VERSIONS = (1, 2, 3)  # 2 added root_only, 3 labels
 
     def __init__(self, *, hidden: int = 128, layers: int = 2, epochs: int = 20, lr: float = 1e-3,
                  batch_size: int = 256, min_gap: float = 0.0, max_pairs_per_state: int = 64,
@@ -105,8 +108,13 @@ class PreferenceScorer:
         lab = f", labels={self.labels!r}" if self.labels != "value" else ""
         return f"PreferenceScorer(hidden={self.hidden}, layers={self.layers}{root}{lab}, {state})"
 
-    def _features(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return encode_inputs(obs, actions, self.norm, self.info.discrete_n)
+    def _mlp(self, in_dim: int):
+        torch = import_torch()
+        mods, d = [], in_dim
+        for _ in range(self.layers):
+            mods += [torch.nn.Linear(d, self.hidden), torch.nn.GELU()]
+            d = self.hidden
+        return torch.nn.Sequential(*mods, torch.nn.Linear(d, 1))
 
     def fit(self, dataset: ValueDataset) -> PreferenceScorer:
         """Train on the pairs of ``dataset`` (see :func:`preference_pairs`); returns ``self``."""
@@ -123,19 +131,11 @@ class PreferenceScorer:
             )
         self.info, self.num_pairs = dataset.info, len(pairs)
         obs, act = dataset.obs_array(), dataset.action_array()
-        fo, fa = obs.reshape(len(obs), -1), act.reshape(len(act), -1)
-        self.norm = {"obs_mean": fo.mean(0), "obs_std": np.maximum(fo.std(0), 1e-6),
-                     "act_mean": fa.mean(0), "act_std": np.maximum(fa.std(0), 1e-6)}
-        prev = torch.get_num_threads()
-        torch.set_num_threads(self.num_threads)
-        try:
+        self.norm = feature_stats(obs, act)
+        with torch_threads(self.num_threads):
             torch.manual_seed(self.seed)
             x = torch.from_numpy(self._features(obs, act))
-            mods, d = [], x.shape[1]
-            for _ in range(self.layers):
-                mods += [torch.nn.Linear(d, self.hidden), torch.nn.GELU()]
-                d = self.hidden
-            self.net = torch.nn.Sequential(*mods, torch.nn.Linear(d, 1))
+            self.net = self._mlp(x.shape[1])
             opt = torch.optim.AdamW(self.net.parameters(), lr=self.lr, weight_decay=1e-4)
             p = torch.from_numpy(pairs)
             gen = torch.Generator().manual_seed(self.seed)
@@ -154,72 +154,36 @@ class PreferenceScorer:
                     total += loss.item() * len(b)
                 self.history.append(total / len(p))
             self.net.eval()
-        finally:
-            torch.set_num_threads(prev)
         return self
-
-    def _check(self, what: str, got: tuple[int, ...], expected: tuple[int, ...]) -> None:
-        if tuple(got) != tuple(expected):
-            raise ValueError(
-                f"this PreferenceScorer was trained on {what} of shape {tuple(expected)}, got "
-                f"{tuple(got)}; use the scorer trained for this env and policy (or retrain it)"
-            )
 
     def predict(self, obs: Any, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
         """``(score [N], zeros [N])`` for ``N`` candidates of one state (one batch)."""
-        if self.net is None:
-            raise RuntimeError("this PreferenceScorer is not fitted; call fit(dataset)")
         torch = import_torch()
-        cands = np.asarray(candidates, np.float64)
-        obs = np.asarray(obs, np.float64)
-        self._check("observations", obs.shape, self.info.obs_shape)
-        check_candidates(cands, self.info.action_shape, "PreferenceScorer")
-        self._check("candidates", cands.shape[1:], self.info.action_shape)
+        obs, cands = self._state_inputs(obs, candidates)
         x = torch.from_numpy(self._features(np.broadcast_to(obs, (len(cands), *obs.shape)), cands))
-        prev = torch.get_num_threads()
-        torch.set_num_threads(self.num_threads)
-        try:
-            with torch.no_grad():
-                s = self.net(x).double().numpy().reshape(-1)
-        finally:
-            torch.set_num_threads(prev)
+        with torch_threads(self.num_threads), torch.no_grad():
+            s = self.net(x).double().numpy().reshape(-1)
         return s, np.zeros_like(s)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the scorer (weights, normalisation, shapes, settings) to one file."""
-        if self.net is None:
-            raise RuntimeError("this PreferenceScorer is not fitted; call fit(dataset)")
+        self._require_fitted()
         keys = ["hidden", "layers", "epochs", "lr", "batch_size", "min_gap",
                 "max_pairs_per_state", "root_only", "seed", "num_threads"]
         # value labels write version 2, which sva-gym releases before labels existed read
         version = 2 if self.labels == "value" else 3
         if version == 3:
             keys.append("labels")
-        return write_model_file({"format": FORMAT, "version": version,
+        return self.write({"version": version,
                                  "info": self.info.to_json(),
                                  "settings": {k: getattr(self, k) for k in keys},
                                  "norm": {k: v.tolist() for k, v in self.norm.items()},
                                  "state_dict": self.net.state_dict(), "num_pairs": self.num_pairs}, path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> PreferenceScorer:
-        """Read a scorer written by :meth:`save`.
-
-        Raises:
-            FileNotFoundError: nothing at ``path`` (or a directory).
-            DatasetError: the file is not a PreferenceScorer file or is damaged.
-            ValueError: a newer format version than this sva-gym reads.
-        """
-        path, data = read_model_file(path, "PreferenceScorer", (FORMAT,))
-        return cls.from_payload(data, path)
-
-    @classmethod
     def from_payload(cls, data: dict, path: Path) -> PreferenceScorer:
         """The scorer held by a file's payload (read by :func:`~sva_gym.value.base.read_model_file`)."""
-        torch = import_torch()
-        if data.get("version", 1) not in (1, 2, 3):  # 2 added root_only, 3 labels
-            raise ValueError(f"{path} is PreferenceScorer format version {data.get('version')}; "
-                             "this sva-gym reads versions 1 to 3: upgrade sva-gym to load it")
+        cls._check_version(data, path)
         try:
             self = cls(**data["settings"])
             self.info = DatasetInfo.from_json(data["info"])
@@ -228,11 +192,7 @@ class PreferenceScorer:
             x_dim = len(self.norm["obs_mean"]) + (
                 self.info.discrete_n * int(np.prod(self.info.action_shape, dtype=np.int64))
                 if self.info.discrete_n else len(self.norm["act_mean"]))
-            mods, d = [], x_dim
-            for _ in range(self.layers):
-                mods += [torch.nn.Linear(d, self.hidden), torch.nn.GELU()]
-                d = self.hidden
-            self.net = torch.nn.Sequential(*mods, torch.nn.Linear(d, 1))
+            self.net = self._mlp(x_dim)
             self.net.load_state_dict(data["state_dict"])
         except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
             raise not_a_model_file(path, "PreferenceScorer", exc) from exc

@@ -31,15 +31,12 @@ from sva_gym.data.targets import advantage_targets
 from sva_gym.errors import DatasetError, import_torch
 from sva_gym.validation import check_bool, check_int, check_number
 from sva_gym.value.base import (
-    check_candidates,
+    Scorer,
     check_loss_weights,
-    encode_inputs,
+    feature_stats,
     not_a_model_file,
     pairwise_loss,
-    read_model_file,
-    stacked_shape,
     torch_threads,
-    write_model_file,
 )
 
 __all__ = ["QModel", "QModelConfig"]
@@ -212,7 +209,7 @@ def fit_targets(dataset: ValueDataset, targets: str, name: str = "dataset") -> V
     return out
 
 
-class QModel:
+class QModel(Scorer):
     """An ensemble Q-model ``Q(s, a)`` trained on a :class:`ValueDataset`.
 
     >>> import numpy as np, sva_gym
@@ -228,6 +225,10 @@ class QModel:
         progress: show a progress bar while fitting.
         **hyperparameters: fields of :class:`QModelConfig`.
     """
+
+    kind = "QModel"
+    FORMAT = FORMAT
+    VERSIONS = (FORMAT_VERSION,)
 
     def __init__(self, *, progress: bool = True, **hyperparameters: Any):
         known = QModelConfig.__dataclass_fields__
@@ -245,17 +246,6 @@ class QModel:
     def _action_dim(self) -> int:
         size = int(np.prod(self.info.action_shape, dtype=np.int64))
         return size * self.info.discrete_n if self.info.discrete_n else size
-
-    def _features(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """``[N, in_dim]`` float32 inputs from ``[N, *obs_shape]`` and ``[N, *action_shape]``."""
-        return encode_inputs(obs, actions, self.norm, self.info.discrete_n)
-
-    def _check(self, what: str, got: tuple[int, ...], expected: tuple[int, ...]) -> None:
-        if got != expected:
-            raise ValueError(
-                f"this QModel was trained on {what} of shape {expected}, got {got}; "
-                "use the model trained for this env and policy (or retrain it)"
-            )
 
     # -- training ---------------------------------------------------------------------
     def fit(self, dataset: ValueDataset, val_dataset: ValueDataset | None = None) -> QModel:
@@ -308,14 +298,9 @@ class QModel:
             train, val = dataset, val_dataset
         obs, act, tgt = train.obs_array(), train.action_array(), train.targets()
         n = len(tgt)
-        flat_o = obs.reshape(n, -1)
-        flat_a = act.reshape(n, -1)
         t_mean, t_std = train.target_stats()
-        self.norm = {
-            "obs_mean": flat_o.mean(0), "obs_std": np.maximum(flat_o.std(0), 1e-6),
-            "act_mean": flat_a.mean(0), "act_std": np.maximum(flat_a.std(0), 1e-6),
-            "target_mean": np.array(t_mean), "target_std": np.array(t_std),
-        }
+        self.norm = {**feature_stats(obs, act),
+                     "target_mean": np.array(t_mean), "target_std": np.array(t_std)}
         x = torch.from_numpy(self._features(obs, act))
         y = torch.from_numpy(((tgt - t_mean) / t_std).astype(np.float32))
         if val is not None and len(val):
@@ -442,18 +427,9 @@ class QModel:
         return net
 
     # -- inference ----------------------------------------------------------------------
-    def _require_fitted(self) -> None:
-        if self.net is None:
-            raise RuntimeError("this QModel is not fitted; call fit(dataset) or QModel.load(path)")
-
     def predict_heads(self, obs: Any, candidates: Any) -> np.ndarray:
         """``[B, N]`` per-head Q-values (target units) of ``N`` candidates in one state."""
-        self._require_fitted()
-        obs = np.asarray(obs, np.float64)
-        cands = np.asarray(candidates, np.float64)
-        self._check("observations", obs.shape, self.info.obs_shape)
-        check_candidates(cands, self.info.action_shape, "QModel")
-        self._check("candidates", cands.shape[1:], self.info.action_shape)
+        obs, cands = self._state_inputs(obs, candidates)
         obs_b = np.broadcast_to(obs, (len(cands), *obs.shape))
         return self._heads(obs_b, cands)
 
@@ -462,7 +438,7 @@ class QModel:
         x = torch.from_numpy(self._features(obs, actions))
         with torch_threads(self.config.num_threads), torch.no_grad():
             h = self.net(x).double().numpy()
-        return (h * float(self.norm["target_std"]) + float(self.norm["target_mean"])).T
+        return self._denorm_heads(h)
 
     def predict(self, obs: Any, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
         """Ensemble ``(mean [N], std [N])`` of ``N`` candidates in one state, in one batch.
@@ -476,17 +452,7 @@ class QModel:
 
     def predict_batch(self, obs: Any, actions: Any) -> tuple[np.ndarray, np.ndarray]:
         """Ensemble ``(mean [N], std [N])`` for ``N`` (observation, action) pairs."""
-        self._require_fitted()
-        obs = np.asarray(obs, np.float64)
-        actions = np.asarray(actions, np.float64)
-        if obs.ndim == 0 or actions.ndim == 0 or len(obs) != len(actions) or len(obs) == 0:
-            raise ValueError(
-                f"QModel.predict_batch needs N >= 1 observations {stacked_shape(self.info.obs_shape)} "
-                f"and as many actions {stacked_shape(self.info.action_shape)}, got arrays of shape "
-                f"{obs.shape} and {actions.shape}"
-            )
-        self._check("observations", obs.shape[1:], self.info.obs_shape)
-        self._check("actions", actions.shape[1:], self.info.action_shape)
+        obs, actions = self._pair_inputs(obs, actions)
         h = self._heads(obs, actions)
         return h.mean(0), h.std(0)
 
@@ -496,7 +462,6 @@ class QModel:
         torch = import_torch()
         self._require_fitted()
         payload = {
-            "format": FORMAT,
             "version": FORMAT_VERSION,
             "config": asdict(self.config),
             "info": self.info.to_json(),
@@ -504,28 +469,12 @@ class QModel:
             "state_dict": self.net.state_dict(),
             "history": self.history,
         }
-        return write_model_file(payload, path)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike, *, progress: bool = True) -> QModel:
-        """Read a model written by :meth:`save` (:func:`sva_gym.load_model` reads any scorer's file).
-
-        Raises:
-            FileNotFoundError: nothing at ``path`` (or a directory).
-            DatasetError: the file is not an sva-gym QModel file, is damaged, or is of another
-                format version.
-        """
-        path, payload = read_model_file(path, "QModel", (FORMAT,))
-        return cls.from_payload(payload, path, progress=progress)
+        return self.write(payload, path)
 
     @classmethod
     def from_payload(cls, payload: dict, path: Path, *, progress: bool = True) -> QModel:
         """The model held by a file's ``payload`` (read by :func:`~sva_gym.value.base.read_model_file`)."""
-        if payload.get("version") != FORMAT_VERSION:
-            raise DatasetError(
-                f"{path}: QModel format version {payload.get('version')}, this sva-gym reads "
-                f"{FORMAT_VERSION}"
-            )
+        cls._check_version(payload, path)
         try:
             model = cls(progress=progress, **payload["config"])
             model.info = DatasetInfo.from_json(payload["info"])

@@ -56,7 +56,7 @@ import numpy as np
 from sva_gym.data.dataset import DatasetInfo, ValueDataset
 from sva_gym.data.pairs import preference_pairs
 from sva_gym.errors import DatasetError, import_torch
-from sva_gym.value.base import check_loss_weights, pairwise_loss, torch_threads
+from sva_gym.value.base import Scorer, check_loss_weights, pairwise_loss, torch_threads
 from sva_gym.value.qmodel import QModelConfig, build_network
 from sva_gym.value.transformer.action_tokens import ACTION_END, ACTION_START, ActionTokenizer, action_token_names
 from sva_gym.value.transformer.backbone import (
@@ -118,7 +118,7 @@ class TransformerQConfig:
     num_threads: int = 1
 
 
-class TransformerQModel(TransformerPrompts, TransformerStorage):
+class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
     """An ensemble Q-model on a frozen pretrained transformer with LoRA adapters.
 
     >>> q = TransformerQModel(model_path="path/to/MiniLM", epochs=1)  # doctest: +SKIP
@@ -130,6 +130,10 @@ class TransformerQModel(TransformerPrompts, TransformerStorage):
         progress: show a progress bar while fitting.
         **hyperparameters: fields of :class:`TransformerQConfig`.
     """
+
+    kind = "TransformerQModel"
+    FORMAT = FORMAT
+    VERSIONS = (FORMAT_VERSION,)
 
     def __init__(self, model_path: str | os.PathLike | None = None, *, progress: bool = True,
                  **hyperparameters: Any):  # fmt: skip
@@ -392,19 +396,6 @@ class TransformerQModel(TransformerPrompts, TransformerStorage):
         return float(loss_fn(torch.cat(out), y).mean())
 
     # -- inference ----------------------------------------------------------------------
-    def _require_fitted(self) -> None:
-        if self.net is None:
-            raise RuntimeError(
-                "this TransformerQModel is not fitted; call fit(dataset) or TransformerQModel.load(path)"
-            )
-
-    def _check(self, what: str, got: tuple[int, ...], expected: tuple[int, ...]) -> None:
-        if got != expected:
-            raise ValueError(
-                f"this TransformerQModel was trained on {what} of shape {expected}, got {got}; "
-                "use the model trained for this env and policy (or retrain it)"
-            )
-
     def predict_heads(self, obs: Any, candidates: Any, *, instruction: str | None = None,
                       history: Any = None) -> np.ndarray:  # fmt: skip
         """``[B, N]`` per-head Q-values (target units) of ``N`` candidates in one state.
@@ -418,11 +409,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage):
                 ``history_len > 0``).
         """
         torch = import_torch()
-        self._require_fitted()
-        obs = np.asarray(obs, np.float64)
-        cands = np.asarray(candidates, np.float64)
-        self._check("observations", obs.shape, self.info.obs_shape)
-        self._check("candidates", cands.shape[1:], self.info.action_shape)
+        obs, cands = self._state_inputs(obs, candidates)
         instruction = self.instruction if instruction is None else instruction
         z = self._obs_z(obs[None])
         prefix = self._prefix_ids(z[0], instruction, history)
@@ -456,8 +443,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage):
         return net.ensemble(out.last_hidden_state[rows, value_pos].float())
 
     def _denorm(self, h) -> np.ndarray:
-        h = h.float().cpu().double().numpy()
-        return (h * float(self.norm["target_std"]) + float(self.norm["target_mean"])).T
+        return self._denorm_heads(h.float().cpu().double().numpy())
 
     def predict(self, obs: Any, candidates: Any, *, instruction: str | None = None,
                 history: Any = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
@@ -469,11 +455,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage):
                       batch_size: int = 64) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """Ensemble ``(mean [N], std [N])`` for ``N`` (observation, action) pairs."""
         torch = import_torch()
-        self._require_fitted()
-        obs = np.asarray(obs, np.float64)
-        actions = np.asarray(actions, np.float64)
-        self._check("observations", obs.shape[1:], self.info.obs_shape)
-        self._check("actions", actions.shape[1:], self.info.action_shape)
+        obs, actions = self._pair_inputs(obs, actions)
         instruction = self.instruction if instruction is None else instruction
         z = self._obs_z(obs)
         seqs = [

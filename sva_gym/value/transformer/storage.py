@@ -20,7 +20,7 @@ import numpy as np
 
 from sva_gym.data.dataset import DatasetInfo
 from sva_gym.errors import DatasetError, import_torch
-from sva_gym.value.base import read_model_file, write_model_file
+from sva_gym.value.base import read_model_file
 from sva_gym.value.transformer.action_tokens import ActionTokenizer
 from sva_gym.value.transformer.backbone import BackboneMismatchError, backbone_hash
 
@@ -34,8 +34,8 @@ class TransformerStorage:
     """Saving and loading, a mixin of :class:`~sva_gym.value.transformer.model.TransformerQModel`.
 
     It uses the model's ``config``, ``info``, ``instruction``, ``action_tokenizer``,
-    ``norm``, ``history`` and ``net``, and its ``_require_fitted``, ``_trainable_state``
-    and ``_build``.
+    ``norm``, ``history`` and ``net``, its ``_trainable_state`` and ``_build``, and the
+    file handling of :class:`~sva_gym.value.base.Scorer` (``write``, ``_check_version``).
     """
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -49,7 +49,6 @@ class TransformerStorage:
         if cfg["lora_target_modules"] is not None:
             cfg["lora_target_modules"] = list(cfg["lora_target_modules"])
         payload = {
-            "format": FORMAT,
             "version": FORMAT_VERSION,
             "config": cfg,
             "backbone": {"path": self.config.model_path, "sha256": backbone_hash(self.config.model_path)},
@@ -60,7 +59,7 @@ class TransformerStorage:
             "state_dict": self._trainable_state(),
             "history": self.history,
         }
-        return write_model_file(payload, path)
+        return self.write(payload, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, model_path: str | os.PathLike | None = None,
@@ -82,11 +81,7 @@ class TransformerStorage:
     def from_payload(cls, payload: dict, path: Path, *, model_path=None,
                       progress: bool = True) -> Self:  # fmt: skip
         """The model held by a file's ``payload``, on its backbone (see :meth:`load`)."""
-        if payload.get("version") != FORMAT_VERSION:
-            raise DatasetError(
-                f"{path}: TransformerQModel format version {payload.get('version')}, this sva-gym "
-                f"reads {FORMAT_VERSION}"
-            )
+        cls._check_version(payload, path)
         recorded = payload["backbone"]
         where = Path(model_path) if model_path is not None else Path(recorded["path"])
         if not (where / "config.json").is_file():
