@@ -29,7 +29,6 @@ import numpy as np
 
 from sva_gym.act.best_of_n import FREQUENCIES
 from sva_gym.data.dataset import ValueDataset
-from sva_gym.errors import DatasetError
 from sva_gym.evaluate.runner import (
     BaseArm,
     BestOfNArm,
@@ -38,7 +37,6 @@ from sva_gym.evaluate.runner import (
     OracleArm,
     PassAtKResult,
     VoteArm,
-    advantage_targets,
     calibration_table,
     collect_rollout_returns,
     evaluate_arms,
@@ -46,6 +44,7 @@ from sva_gym.evaluate.runner import (
     pass_at_k_table,
 )
 from sva_gym.sim.rollout import Episode, success_fn
+from sva_gym.value.qmodel import fit_targets
 
 __all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas", "run_suite",
            "run_task", "search_dataset", "split_seeds", "task_env_and_policy",
@@ -299,16 +298,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
                                "std_correction": round(float(corr.std()), 6)}
         if s.min_visits > 1:
             d = d.filter(lambda smp: smp.visits >= s.min_visits)
-        if s.q_targets == "raw":
-            return d
-        centred = advantage_targets(d, standardise=s.q_targets == "standardised")
-        if len(d) and not len(centred):
-            raise DatasetError(
-                f"the search's {len(d)} samples hold no state with 2 or more searched "
-                "candidates, and centred (advantage) targets compare the candidates of a state: "
-                "raise num_candidates / num_simulations (--num-candidates, --num-simulations), "
-                "or train on raw returns (q_targets='raw', --q-targets raw)")
-        return centred
+        return fit_targets(d, s.q_targets, name="search's samples")
 
     # the targets above are already what q_targets asks for: the QModel fits them as they are
     q_hp = {"progress": False, "targets": "raw", **s.qmodel}
