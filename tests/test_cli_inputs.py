@@ -192,7 +192,7 @@ def test_a_search_without_sibling_candidates_says_what_to_raise(tmp_path, capsys
             "--out", str(tmp_path / "o")]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert "no state with 2 or more searched candidates" in err and "--num-candidates" in err
+    assert "no state of the search's samples" in err and "--num-candidates" in err
 
 
 def test_search_that_collects_nothing_exits_non_zero(tmp_path, capsys, monkeypatch):

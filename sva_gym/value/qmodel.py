@@ -204,7 +204,8 @@ def fit_targets(dataset: ValueDataset, targets: str, name: str = "dataset") -> V
         raise DatasetError(
             f"{targets} targets compare the candidates of one state, but no state of the {name} "
             f"({len(dataset)} samples) has two or more; search with num_candidates >= 2 and "
-            "more simulations, or fit the returns themselves with QModel(targets='raw') "
+            "more simulations (--num-candidates, --num-simulations), or fit the returns "
+            "themselves with QModel(targets='raw') "
             "(on the CLI: sva train --targets raw, sva bench --q-targets raw)"
         )
     return out
