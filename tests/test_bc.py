@@ -257,6 +257,18 @@ def test_fit_cached_trains_once_per_key_and_settings(tmp_path):
         fit_cached(object(), demos, key={}, cache_dir=tmp_path)
 
 
+def test_a_missing_extra_is_named_in_the_error(monkeypatch):
+    from sva_gym.errors import DependencyNotInstalled
+    from sva_gym.policies.sb3 import SB3Policy
+
+    monkeypatch.setitem(sys.modules, "diffusers", None)  # import diffusers -> ImportError
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    with pytest.raises(DependencyNotInstalled, match=r'diffusers is not installed; .*pip install "sva-gym\[bc\]"'):
+        DiffusionBCPolicy()
+    with pytest.raises(DependencyNotInstalled, match=r'stable-baselines3 is not installed; .*"sva-gym\[sb3\]"'):
+        SB3Policy(object())
+
+
 def test_import_sva_gym_does_not_import_diffusers_or_torch():
     code = "import sys, sva_gym, sva_gym.policies; print([m for m in ('diffusers', 'torch') if m in sys.modules])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
