@@ -460,6 +460,7 @@ class DiffusionBCPolicy(_BCPolicy):
         diffusers = _diffusers()
         schedule = {"num_train_timesteps": self.num_train_timesteps, "beta_schedule": "squaredcos_cap_v2",
                     "clip_sample": True, "prediction_type": "epsilon"}
+        self._ddpm = diffusers.DDPMScheduler
         self.train_schedule = diffusers.DDPMScheduler(**schedule)
         self.sampler = (diffusers.DDIMScheduler if scheduler == "ddim" else diffusers.DDPMScheduler)(**schedule)
         self.mode_sampler = diffusers.DDIMScheduler(**schedule)
@@ -527,7 +528,7 @@ class DiffusionBCPolicy(_BCPolicy):
         with torch.no_grad():
             for t in sampler.timesteps:
                 eps = self._eps(x, obs_t, t.expand(len(x)))
-                kwargs = {"generator": self.generator} if isinstance(sampler, _diffusers().DDPMScheduler) else {}
+                kwargs = {"generator": self.generator} if isinstance(sampler, self._ddpm) else {}
                 x = sampler.step(eps, t, x, **kwargs).prev_sample
             a = self._unscale(x.reshape(len(x), self.horizon, self.action_dim))
         out = self._clip(a.double().numpy())

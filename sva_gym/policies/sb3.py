@@ -90,6 +90,8 @@ class SB3Policy:
         self.action_space = model.action_space
         self.observation_space = model.observation_space
         self.device = self.policy.device
+        # SB3 transposes HWC images to its CHW space itself, so their shape is not checked here
+        self._image_obs = bool(sb3.common.preprocessing.is_image_space(self.observation_space))
         spaces = require_package("gymnasium.spaces", extra="sb3", package="gymnasium")
         self.discrete = isinstance(self.action_space, spaces.Discrete)
         if kind in ("PPO", "A2C"):
@@ -119,7 +121,7 @@ class SB3Policy:
         """The observation as the policy's tensor input, repeated ``n`` times along a new batch axis."""
         space = self.observation_space
         shape = getattr(space, "shape", None)
-        if not isinstance(obs, dict) and shape is not None and np.shape(obs) != tuple(shape):
+        if not isinstance(obs, dict) and not self._image_obs and shape is not None and np.shape(obs) != tuple(shape):
             raise PolicyError(f"SB3Policy expects one observation of shape {tuple(shape)}, got shape "
                               f"{np.shape(obs)}")
         try:
