@@ -18,6 +18,7 @@ __all__ = [
     "NoSuccessWarning",
     "PolicyError",
     "RestoreMismatchError",
+    "SelectionWarning",
     "SnapshotUnsupportedError",
     "SvaError",
     "import_torch",
@@ -56,6 +57,11 @@ class DatasetError(SvaError, ValueError):
 class NoSuccessWarning(UserWarning):
     """No evaluated episode succeeded, so the success column cannot tell the arms apart (a
     return-based task, or a success rule that never holds)."""
+
+
+class SelectionWarning(UserWarning):
+    """A fitted Q-model did not show, on states held back from its fit, that it picks better
+    than the policy's own sample; ``BestOfNPolicy`` then plays the policy's sample."""
 
 
 def require_package(module: str, *, extra: str, package: str | None = None,

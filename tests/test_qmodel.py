@@ -156,7 +156,7 @@ def test_pure_ranking_model_and_loss_weight_errors():
 
 def test_independent_members_are_separately_seeded_networks(tmp_path):
     ds, obs, act, _ = known_function_dataset(200)
-    kw = {"epochs": 3, "progress": False, "val_fraction": 0.0}
+    kw = {"epochs": 3, "progress": False, "val_fraction": 0.0, "check_fraction": 0.0}
     q = Q(members=3, **kw).fit(ds)
     heads = q.predict_heads(obs[0], act[:4])
     assert heads.shape == (15, 4)  # 3 members x 5 heads
@@ -200,7 +200,8 @@ def test_state_bootstrap_members_train_on_resampled_states(tmp_path, monkeypatch
         return real(self, cfg, x, y, xv, yv, sample_w, pairs, member=member)
 
     monkeypatch.setattr(sva_gym.QModel, "_fit_network", spy)
-    kw = {"epochs": 2, "progress": False, "val_fraction": 0.0, "rank_loss_weight": 1.0}
+    kw = {"epochs": 2, "progress": False, "val_fraction": 0.0, "rank_loss_weight": 1.0,
+          "check_fraction": 0.0}
     q = Q(members=3, bootstrap_states=True, **kw).fit(ds)
     t = ds.targets()
     tm, ts = float(q.norm["target_mean"]), float(q.norm["target_std"])

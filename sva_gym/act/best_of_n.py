@@ -1,34 +1,47 @@
 """``BestOfNPolicy``: deploy a frozen policy with Q-model selection, no simulator needed.
 
 At each decision the frozen policy proposes ``N`` candidates, the Q-model
-scores them in one batch, and the policy executes
+scores them in one batch, and each candidate gets the paper's score
 
-``argmax_i  mu_i - lambda_u * sigma_i + lambda_p * log p_i``
+``total_i = mu_i - lambda_u * sigma_i + lambda_p * log p_i``
 
 with ``mu``/``sigma`` the ensemble mean/std and ``p`` the frequency of the
 candidate among the ``N``: the paper's exact-match frequency for discrete
 candidates, and for continuous ones (which never match exactly, so exact match
 is a constant there) a kernel density among the ``N``, an extension of the paper
 (``frequency="exact"`` keeps the paper's form everywhere).
+
+``selection="score"`` executes ``argmax_i total_i``, the paper's rule.
+``selection="safe"`` (the default) treats the policy's own first sample as the
+reference and moves away from it only to candidates whose predicted gain over it
+beats ``margin * sqrt(sigma_i**2 + sigma_ref**2)`` (the best ``total`` among them);
+the margin comes from the Q-model's check on held-back searched states
+(:func:`~sva_gym.value.check.check_selection`), and where that check did not show
+the model picking better than the policy's sample, the policy's sample is played.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
+from sva_gym.errors import SelectionWarning
 from sva_gym.protocols import check_policy
 from sva_gym.sim.rollout import as_candidates
+from sva_gym.value.check import safe_choice
 
-__all__ = ["FREQUENCIES", "BestOfNPolicy", "CandidateScores", "empirical_log_frequency", "kde_log_frequency",
-           "log_frequency"]
+__all__ = ["FREQUENCIES", "SELECTIONS", "BestOfNPolicy", "CandidateScores", "empirical_log_frequency",
+           "kde_log_frequency", "log_frequency"]
 
 FREQUENCIES = ("auto", "exact", "kde")
+SELECTIONS = ("safe", "score")
+DEFAULT_MARGIN = 1.0  # the safe rule's margin for a scorer without a check of its own
 
 
 class _Scorer(Protocol):
@@ -37,17 +50,26 @@ class _Scorer(Protocol):
 
 @dataclass(frozen=True)
 class CandidateScores:
-    """Each term of the selection score, one entry per candidate (all ``[N]``)."""
+    """Each term of the selection score, one entry per candidate (all ``[N]``), and the pick.
+
+    ``margin`` is ``None`` for the paper's rule (``best`` is the argmax of ``total``, the
+    first on ties); with a margin, ``best`` is the safe rule's pick with candidate 0, the
+    policy's own first sample, as the reference
+    (:func:`~sva_gym.value.check.safe_choice`).
+    """
 
     mean: np.ndarray
     std: np.ndarray
     log_p: np.ndarray
     total: np.ndarray
+    margin: float | None = None
 
     @property
     def best(self) -> int:
-        """Index of the selected candidate (the first on ties)."""
-        return int(np.argmax(self.total))
+        """Index of the selected candidate."""
+        if self.margin is None:
+            return int(np.argmax(self.total))
+        return safe_choice(self.mean, self.std, 0, self.margin, self.total)
 
 
 def empirical_log_frequency(candidates: np.ndarray) -> np.ndarray:
@@ -116,6 +138,16 @@ class BestOfNPolicy:
             ``"kde"``.
         instruction: a language instruction passed to Q-models whose ``predict``
             takes one (the transformer Q-model); ``None`` passes nothing.
+        selection: ``"safe"`` (move away from the policy's own sample only where the
+            predicted gain beats the ensemble spread) or ``"score"`` (the paper's argmax of
+            the score); see the module docstring.
+        margin: the safe rule's margin in units of the combined spread; ``None`` takes the
+            one the Q-model's held-back check chose (``q_model.selection_check.margin``), or
+            1.0 for a scorer without a check.
+        fallback: with ``selection="safe"``, play the policy's own sample when the Q-model's
+            check did not show it picking better than that sample (a
+            :class:`~sva_gym.errors.SelectionWarning` says so once, here). ``False`` uses
+            the Q-model regardless.
 
     A Q-model fitted with history (``q_model.config.history_len > 0``, the transformer
     Q-model) scores each decision with the actions this policy chose before it in the
@@ -125,8 +157,16 @@ class BestOfNPolicy:
     """
 
     def __init__(self, policy: Any, q_model: _Scorer, n: int = 16, lambda_u: float = 0.1,
-                 lambda_p: float = 0.1, *, frequency: str = "auto", instruction: str | None = None):
+                 lambda_p: float = 0.1, *, frequency: str = "auto", instruction: str | None = None,
+                 selection: str = "safe", margin: float | None = None, fallback: bool = True):
         check_policy(policy)
+        if selection not in SELECTIONS:
+            raise ValueError(f"unknown selection {selection!r}; expected one of "
+                             f"{', '.join(map(repr, SELECTIONS))}")
+        if margin is not None and (isinstance(margin, bool) or not isinstance(margin, numbers.Real)
+                                   or not math.isfinite(margin) or margin < 0):
+            raise ValueError(f"margin must be a finite number >= 0 (or None: the Q-model's "
+                             f"checked margin), got {margin!r}")
         if frequency not in FREQUENCIES:
             raise ValueError(f"unknown frequency {frequency!r}; expected one of "
                              f"{', '.join(map(repr, FREQUENCIES))}")
@@ -150,6 +190,18 @@ class BestOfNPolicy:
         config = getattr(q_model, "config", None)
         self.history_len = int(getattr(config, "history_len", 0) or 0)
         self._history: deque[np.ndarray] = deque(maxlen=max(self.history_len, 1))
+        self.selection = selection
+        check = getattr(q_model, "selection_check", None)
+        if margin is None:
+            margin = check.margin if check is not None and check.ok else DEFAULT_MARGIN
+        self.margin = float(margin)
+        # the policy's own sample is played: the safe rule with a Q-model that failed its check
+        self.falls_back = bool(selection == "safe" and fallback and check is not None
+                               and check.ok is not True)
+        if self.falls_back:
+            warnings.warn(f"BestOfNPolicy plays the policy's own sample: the Q-model's check on "
+                          f"held-back states found {check.reason} (fallback=False uses the "
+                          "Q-model anyway)", SelectionWarning, stacklevel=2)
 
     def reset(self) -> None:
         """Forget the actions chosen so far (a new episode starts)."""
@@ -173,12 +225,21 @@ class BestOfNPolicy:
         return np.stack(list(self._history))
 
     def _predict(self, obs: Any, cands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean [N], std [N])`` of the Q-model for ``N`` candidates, as float64 vectors."""
         kwargs: dict[str, Any] = {}
         if self.instruction is not None:
             kwargs["instruction"] = self.instruction
         if self.history_len:
             kwargs["history"] = self.recent_history()
-        return self.q_model.predict(obs, cands, **kwargs)
+        mean, std = self.q_model.predict(obs, cands, **kwargs)
+        mean = np.asarray(mean, np.float64).reshape(-1)
+        std = np.asarray(std, np.float64).reshape(-1)
+        if mean.shape != (len(cands),) or std.shape != (len(cands),):
+            raise ValueError(
+                f"{type(self.q_model).__name__}.predict(obs, candidates) must return a mean and "
+                f"a std of one number per candidate ({len(cands)}), got {mean.size} and {std.size}"
+            )
+        return mean, std
 
     def propose(self, obs: Any, n: int | None = None) -> np.ndarray:
         """``[n, ...]`` candidates from the frozen policy, checked against the Q-model's shape."""
@@ -192,16 +253,25 @@ class BestOfNPolicy:
         """Score ``candidates`` ``[N, ...]`` in one batched Q call; returns every term."""
         cands = np.asarray(candidates)
         mean, std = self._predict(obs, cands)
-        mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
         log_p = log_frequency(cands, self.frequency)
         total = mean - self.lambda_u * std + self.lambda_p * log_p
-        return CandidateScores(mean, std, log_p, total)
+        return CandidateScores(mean, std, log_p, total,
+                               self.margin if self.selection == "safe" else None)
+
+    def _pick(self, mean: np.ndarray, std: np.ndarray, cands: np.ndarray) -> int:
+        total = mean - self.lambda_u * std + self.lambda_p * log_frequency(cands, self.frequency)
+        if self.selection == "score":
+            return int(np.argmax(total))
+        return safe_choice(mean, std, 0, self.margin, total)
 
     def act(self, obs: Any) -> np.ndarray:
-        """Propose ``n`` candidates and return the best-scoring one (remembered as history
-        when the Q-model takes history)."""
-        cands = self.propose(obs)
-        choice = cands[self.score(obs, cands).best]
+        """Propose ``n`` candidates and return the chosen one (remembered as history when the
+        Q-model takes history); the policy's own sample when the policy falls back."""
+        if self.falls_back:
+            choice = self.propose(obs, 1)[0]
+        else:
+            cands = self.propose(obs)
+            choice = cands[self.score(obs, cands).best]
         self.record(choice)
         return choice
 
@@ -209,14 +279,14 @@ class BestOfNPolicy:
         return self.act(obs)
 
     def sample(self, obs: Any, n: int) -> np.ndarray:
-        """``n`` independent best-of-N choices (``n * N`` proposals, one Q batch)."""
+        """``n`` independent best-of-N choices (``n * N`` proposals, one Q batch; ``n`` policy
+        samples when the policy falls back)."""
+        if self.falls_back:
+            return self.propose(obs, n)
         cands = self.propose(obs, n * self.n)
         mean, std = self._predict(obs, cands)
         picks = []
         for g in range(n):
             part = slice(g * self.n, (g + 1) * self.n)
-            group = cands[part]
-            total = (np.asarray(mean)[part] - self.lambda_u * np.asarray(std)[part]
-                     + self.lambda_p * log_frequency(group, self.frequency))
-            picks.append(group[int(np.argmax(total))])
+            picks.append(cands[part][self._pick(mean[part], std[part], cands[part])])
         return np.stack(picks)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ import numpy as np
 from sva_gym.data.dataset import DatasetInfo, ValueDataset
 from sva_gym.data.pairs import preference_pairs
 from sva_gym.data.targets import advantage_targets
-from sva_gym.errors import DatasetError, import_torch
+from sva_gym.errors import DatasetError, SelectionWarning, import_torch
 from sva_gym.validation import check_bool, check_int, check_number
 from sva_gym.value.base import (
     Scorer,
@@ -38,6 +39,7 @@ from sva_gym.value.base import (
     pairwise_loss,
     torch_threads,
 )
+from sva_gym.value.check import SelectionCheck, check_selection
 
 __all__ = ["QModel", "QModelConfig"]
 
@@ -73,6 +75,10 @@ class QModelConfig:
     batch_size: int = 256
     epochs: int = 20
     val_fraction: float = 0.0  # share of episodes held out for checkpoint selection (0: train on all)
+    # share of episodes (of states, with fewer than 5 episodes) held back from the fit to check
+    # that the model picks better than the policy's own sample (:func:`~sva_gym.value.check.
+    # check_selection`; ``selection_check`` after fit). 0: no check, every sample is fitted
+    check_fraction: float = 0.2
     patience: int = 10  # epochs without validation improvement before stopping
     grad_clip: float = 1.0
     bootstrap: bool = True
@@ -112,7 +118,8 @@ class QModelConfig:
                           ("min_visits", 1), ("seed", 0), ("num_threads", 0)):
             setattr(self, name, check_int(name, getattr(self, name), low, what=what,
                                           hint=hints.get(name)))
-        for name, low, high in (("dropout", 0.0, 1.0), ("val_fraction", 0.0, 1.0)):
+        for name, low, high in (("dropout", 0.0, 1.0), ("val_fraction", 0.0, 1.0),
+                                ("check_fraction", 0.0, 0.9)):
             setattr(self, name, check_number(name, getattr(self, name), low=low, high=high,
                                              what=what))
         self.lr = check_number("lr", self.lr, low=0.0, low_open=True, what=what)
@@ -243,6 +250,8 @@ class QModel(Scorer):
         self.net = None
         self.norm: dict[str, np.ndarray] = {}
         self.history: list[dict[str, float]] = []
+        # what check_selection measured on the held-back states after fit (None: no check)
+        self.selection_check: SelectionCheck | None = None
 
     # -- features -------------------------------------------------------------------
     def _action_dim(self) -> int:
@@ -284,6 +293,9 @@ class QModel(Scorer):
             dataset = fit_targets(dataset, cfg.targets, "dataset")
             if val_dataset is not None:
                 val_dataset = fit_targets(val_dataset, cfg.targets, "val_dataset")
+        check_set = None
+        if cfg.check_fraction > 0:
+            dataset, check_set = self.hold_back(dataset, cfg.check_fraction, cfg.seed)
         if val_dataset is None and cfg.val_fraction > 0:
             groups = dataset.groups("episode")
             if len(groups) >= 2:
@@ -344,7 +356,40 @@ class QModel(Scorer):
             self.net = build_network(cfg, x.shape[1])
             self.net.members = torch.nn.ModuleList(nets)
         self.net.eval()
+        self.selection_check = None
+        if check_set is not None:
+            self.selection_check = check_selection(self, check_set, seed=cfg.seed)
+            if self.selection_check.ok is not True:
+                warnings.warn(
+                    f"QModel check on held-back states: {self.selection_check.reason}. "
+                    "BestOfNPolicy plays the policy's own sample with this model (pass "
+                    "fallback=False to use it anyway); search more episodes, candidates or "
+                    "simulations for a model that ranks them", SelectionWarning, stacklevel=3)
         return self
+
+    @staticmethod
+    def hold_back(dataset: ValueDataset, fraction: float,
+                  seed: int = 0) -> tuple[ValueDataset, ValueDataset | None]:
+        """``(fitted part, held-back part)``: a share ``fraction`` of whole episodes when the
+        dataset has 5 or more, else of whole states; ``None`` when nothing can be spared
+        (fewer than 2 states)."""
+        if len(dataset.groups("episode")) >= 5:
+            kept, held = dataset.split("episode", (1 - fraction, fraction), shuffle=True, seed=seed)
+        else:
+            from sva_gym.data.targets import state_groups
+
+            groups = state_groups(dataset)
+            if len(groups) < 2:
+                return dataset, None
+            pick = np.random.default_rng(seed).permutation(len(groups))
+            n_held = min(max(1, round(fraction * len(groups))), len(groups) - 1)
+            mask = np.zeros(len(dataset), bool)
+            for g in pick[:n_held]:
+                mask[groups[g]] = True
+            kept, held = dataset[~mask], dataset[mask]
+        if len(held) == 0 or len(kept) == 0:
+            return dataset, None
+        return kept, held
 
     @staticmethod
     def state_resample(dataset: ValueDataset, seed: int, *,
@@ -470,6 +515,8 @@ class QModel(Scorer):
             "norm": {k: torch.from_numpy(np.asarray(v, np.float64)) for k, v in self.norm.items()},
             "state_dict": self.net.state_dict(),
             "history": self.history,
+            "selection_check": (None if self.selection_check is None
+                                else self.selection_check.to_json()),
         }
         return self.write(payload, path)
 
@@ -488,6 +535,8 @@ class QModel(Scorer):
             raise not_a_model_file(path, "QModel", exc) from exc
         model.net.eval()
         model.history = payload.get("history", [])
+        check = payload.get("selection_check")
+        model.selection_check = None if check is None else SelectionCheck.from_json(check)
         return model
 
     def __repr__(self) -> str:
