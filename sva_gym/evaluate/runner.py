@@ -130,7 +130,9 @@ class BaseArm(_Timed):
 
 
 class BestOfNArm(_Timed):
-    """Best-of-N by a scorer: ``argmax mu - lambda_u * sigma + lambda_p * log p``.
+    """Best-of-N by a scorer, through :class:`~sva_gym.act.best_of_n.BestOfNPolicy` (its
+    safe rule by default, ``selection="score"`` for ``argmax mu - lambda_u * sigma +
+    lambda_p * log p``).
 
     Args:
         policy: the frozen proposer.
@@ -142,13 +144,15 @@ class BestOfNArm(_Timed):
         lambda_p: weight of log p, as in :class:`~sva_gym.act.best_of_n.BestOfNPolicy`.
         frequency: as in :class:`~sva_gym.act.best_of_n.BestOfNPolicy`.
         name: the arm's name in tables.
+        **rule: ``selection``, ``margin`` and ``fallback``, as in
+            :class:`~sva_gym.act.best_of_n.BestOfNPolicy`.
     """
 
     def __init__(self, policy: Any, scorer: Any, *, n: int = 16, lambda_u: float = 0.1,
-                 lambda_p: float = 0.1, frequency: str = "auto", name: str = "sva"):
+                 lambda_p: float = 0.1, frequency: str = "auto", name: str = "sva", **rule: Any):
         super().__init__()
         self.best = BestOfNPolicy(policy, scorer, n=n, lambda_u=lambda_u, lambda_p=lambda_p,
-                                  frequency=frequency)
+                                  frequency=frequency, **rule)
         self.name = name
 
     @property
@@ -161,12 +165,15 @@ class BestOfNArm(_Timed):
         self.best.reset()
 
     def pick(self, obs: Any, candidates: np.ndarray) -> int:
-        """Index of the candidate this arm selects among ``candidates`` (no proposing)."""
+        """Index of the candidate this arm selects among ``candidates`` (no proposing; 0, the
+        policy's own sample, when the policy falls back)."""
+        if self.best.falls_back:
+            return 0
         return self.best.score(obs, candidates).best  # n = 1 scores too: same code path
 
     def choose(self, obs: Any) -> np.ndarray:
         t0 = time.perf_counter()
-        cands = self.best.propose(obs)
+        cands = self.best.propose(obs, 1 if self.best.falls_back else None)
         t1 = time.perf_counter()
         pick = cands[self.pick(obs, cands)]
         self.best.record(pick)
