@@ -54,12 +54,19 @@ class SearchConfig:
     """Executed actions kept as each sample's history."""
     on_env_error: str = "fail_branch"
     """'fail_branch' (a failing simulator branch is marked failed) or 'raise'."""
+    backup: str = "path"
+    """'path' (each edge averages the discounted path rewards below it plus the leaf's return) or
+    'leaf' (every edge of the path averages the leaf's rollout return G, the SVA paper's backup)."""
+    unvisited_q: str = "mean"
+    """Q of an unvisited edge inside PUCT: 'mean' (its node's mean Q) or 'zero'."""
 
     CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {
         "rollout_horizon": ("leaf", "root"),
         "prior": ("auto", "log_prob", "frequency", "uniform"),
         "action_selection": ("visits", "q"),
         "on_env_error": ("fail_branch", "raise"),
+        "backup": ("path", "leaf"),
+        "unvisited_q": ("mean", "zero"),
     }
     FLAGS: ClassVar[bool] = False  # name the ``sva`` flag beside each setting in errors
 

@@ -31,6 +31,8 @@ import numpy as np
 from sva_gym.search.tree import Tree
 
 __all__ = [
+    "BACKUPS",
+    "UNVISITED_Q",
     "BranchFailed",
     "SearchCallbacks",
     "Transition",
@@ -39,6 +41,17 @@ __all__ = [
     "run_mcts",
     "select_child",
 ]
+
+
+BACKUPS = ("path", "leaf")
+"""What ``backup`` adds into each edge of the path: ``"path"`` (the rewards collected on the
+path below the edge, discounted, plus the discounted leaf return) or ``"leaf"`` (the leaf's
+rollout return ``G(s_L)`` itself, the same number for every edge: the SVA paper's equation)."""
+
+UNVISITED_Q = ("mean", "zero")
+"""The Q that PUCT gives an edge never visited: ``"mean"`` (its node's visit-weighted mean Q,
+or the node's rollout value before any visit) or ``"zero"`` (0, the usual initialisation of an
+edge's statistics in AlphaGo-style MCTS)."""
 
 
 @dataclass(frozen=True)
@@ -128,22 +141,25 @@ def _np_sum(xs: list[float]) -> float:
     return res
 
 
-def select_child(tree: Tree, node: int, c_puct: float, normalize: bool = True) -> int:
+def select_child(tree: Tree, node: int, c_puct: float, normalize: bool = True,
+                 unvisited_q: str = "mean") -> int:
     """The edge of ``node`` with the highest PUCT score (lowest index on ties).
 
     Failed edges are never selected; returns ``-1`` when every edge has failed.
     Unvisited edges take the node's visit-weighted mean Q (the node's rollout value before
-    any visit, else 0), and with ``normalize`` every Q is min-max scaled by the bounds seen
-    in the tree so that ``c_puct`` means the same whatever the reward scale; then this is
-    ``argmax(puct_scores(...))``, in plain Python (numpy costs more than the arithmetic on a
-    handful of edges).
+    any visit, else 0), or 0 with ``unvisited_q="zero"``, and with ``normalize`` every Q is
+    min-max scaled by the bounds seen in the tree so that ``c_puct`` means the same whatever
+    the reward scale; then this is ``argmax(puct_scores(...))``, in plain Python (numpy costs
+    more than the arithmetic on a handful of edges).
     """
     n = int(tree.num_actions[node])
     visits = tree.visits[node, :n].tolist()
     q = tree.q[node, :n].tolist()
     prior = tree.prior[node, :n].tolist()
     total = sum(visits)
-    if total > 0:
+    if unvisited_q == "zero":
+        fill = 0.0
+    elif total > 0:
         fill = _np_sum([qa * va for qa, va in zip(q, visits, strict=True) if va > 0]) / total
     else:
         v = float(tree.value[node])
@@ -165,18 +181,24 @@ def select_child(tree: Tree, node: int, c_puct: float, normalize: bool = True) -
     return best_a
 
 
-def backup(tree: Tree, path: list[tuple[int, int]], leaf_value: float) -> None:
+def backup(tree: Tree, path: list[tuple[int, int]], leaf_value: float, rule: str = "path") -> None:
     """Propagate ``leaf_value`` from the end of ``path`` to the root.
 
-    Each edge sees ``G = reward + discount * G_below``: the rewards collected
-    on the path are discounted into the value seen from every edge above them.
-    Then ``n += 1`` and ``Q += (G - Q) / n``.
+    With ``rule="path"`` each edge sees ``G = reward + discount * G_below``: the rewards
+    collected on the path are discounted into the value seen from every edge above them.
+    With ``rule="leaf"`` (the SVA paper's equation) every edge sees ``G = leaf_value``, the
+    leaf's rollout return, and the path's rewards are not added. Then ``n += 1`` and
+    ``Q += (G - Q) / n``.
     """
     reward, discount, visits, q = tree.reward, tree.discount, tree.visits, tree.q
     lo, hi = tree.q_min, tree.q_max
     g = float(leaf_value)
+    if rule not in BACKUPS:
+        raise ValueError(f"unknown backup rule {rule!r}; expected one of {', '.join(map(repr, BACKUPS))}")
+    fold = rule == "path"
     for node, a in reversed(path):
-        g = reward.item(node, a) + discount.item(node, a) * g
+        if fold:
+            g = reward.item(node, a) + discount.item(node, a) * g
         n = visits.item(node, a) + 1
         visits[node, a] = n
         qa = q.item(node, a)
@@ -194,6 +216,8 @@ def run_mcts(
     c_puct: float,
     normalize_q: bool = True,
     horizon: int | None = None,
+    backup: str = "path",
+    unvisited_q: str = "mean",
 ) -> Tree:
     """Run ``num_simulations`` PUCT simulations from ``tree``'s root; return the tree.
 
@@ -210,18 +234,29 @@ def run_mcts(
     path's rewards alone), so every return backed up to the root covers the same
     ``H`` decisions; ``None`` leaves the rollout length to ``evaluate``.
 
+    ``backup`` (:data:`BACKUPS`) says what each edge of the path averages: ``"path"`` the
+    discounted rewards below it plus the leaf's return, ``"leaf"`` the leaf's return alone
+    (the SVA paper's ``Q <- Q + (G(s_L) - Q) / n`` on every edge). ``unvisited_q``
+    (:data:`UNVISITED_Q`) is the Q that selection gives an edge never visited.
+
     Each simulation is four named steps, local functions here: ``select`` (PUCT, per
     level), ``add_child`` and ``expand_and_evaluate`` (the new edge's node, its
-    candidates and its rollout), and ``backup``. ``select`` and ``backup`` compute
-    exactly what :func:`select_child` and :func:`backup` compute, on plain Python lists
-    that mirror the tree's edge arrays during the search (numpy costs more than the
-    arithmetic on a handful of edges); the visits and Q-values are written back into the
+    candidates and its rollout), and ``backup`` (``backup_leaf`` with ``backup="leaf"``).
+    ``select`` and the backups compute exactly what :func:`select_child` and :func:`backup`
+    compute, on plain Python lists that mirror the tree's edge arrays during the search
+    (numpy costs more than the arithmetic on a handful of edges); the visits and Q-values are written back into the
     arrays when the search ends, also when a callback raises.
     """
     if num_simulations < 1:
         raise ValueError(f"num_simulations must be >= 1, got {num_simulations}")
     if horizon is not None and horizon < 1:
         raise ValueError(f"horizon must be >= 1 decision or None, got {horizon}")
+    if backup not in BACKUPS:  # read here: the local step function below takes over the name
+        raise ValueError(f"unknown backup {backup!r}; expected one of {', '.join(map(repr, BACKUPS))}")
+    if unvisited_q not in UNVISITED_Q:
+        raise ValueError(f"unknown unvisited_q {unvisited_q!r}; expected one of "
+                         f"{', '.join(map(repr, UNVISITED_Q))}")
+    from_leaf, zero_fill = backup == "leaf", unvisited_q == "zero"
     max_depth = math.inf if horizon is None else horizon  # edges a path may hold
     root = Tree.ROOT_INDEX
     if tree.num_nodes == 0:
@@ -251,7 +286,7 @@ def run_mcts(
         tot = total[node]
         if n < 2:  # the argmax of one edge is that edge, unless it failed (no edge: -1)
             return -1 if n == 0 or (failures and failed[node][0]) else 0
-        if seen[node] == n:  # every edge visited: the fill value for unvisited ones is not needed
+        if zero_fill or seen[node] == n:  # 0 for unvisited edges, or every edge visited (no fill needed)
             fill = 0.0
         elif tot > 0:
             if n < 8:  # _np_sum of fewer than 8 numbers: a plain running sum from 0.0
@@ -348,6 +383,23 @@ def run_mcts(
             qrow[pa] = qa
             lo, hi = min(lo, qa), max(hi, qa)
 
+    def backup_leaf(path: list[tuple[int, int]], leaf: float) -> None:
+        """``backup(tree, path, leaf, rule="leaf")``, inlined: running means of the leaf's return."""
+        nonlocal lo, hi
+        for pn, pa in path:
+            row = visits[pn]
+            k = row[pa] + 1
+            row[pa] = k
+            total[pn] += 1
+            if k == 1:
+                seen[pn] += 1
+            qrow = q[pn]
+            qa = qrow[pa]
+            qa += (leaf - qa) / k
+            qrow[pa] = qa
+            lo, hi = min(lo, qa), max(hi, qa)
+
+    back_up = backup_leaf if from_leaf else backup
     try:
         for _ in range(num_simulations):
             node, path = root, []
@@ -381,7 +433,7 @@ def run_mcts(
                     break
                 node = child
             if leaf is not None:
-                backup(path, leaf)
+                back_up(path, leaf)
             elif all(failed[root][: num_actions[root]]):
                 break
     finally:

@@ -137,6 +137,12 @@ class SearchWrapper(gym.Wrapper):
         action_selection: ``"visits"`` (most visited root edge) or ``"q"`` (highest Q).
         reuse_tree: keep the subtree below the executed action for the next search.
         normalize_q: min-max normalise Q inside PUCT.
+        backup: ``"path"`` (each edge's Q averages the rewards collected below it on the path,
+            discounted, plus the leaf's discounted rollout return) or ``"leaf"`` (every edge of
+            the path averages the leaf's rollout return ``G(s_L)`` itself: the SVA paper's
+            backup; :func:`~sva_gym.search.mcts.run_mcts`).
+        unvisited_q: the Q that PUCT gives an unvisited edge: ``"mean"`` (its node's mean Q)
+            or ``"zero"``.
         prior: ``"auto"`` (``log_prob`` if the policy has it, else frequency),
             ``"log_prob"``, ``"frequency"`` or ``"uniform"``.
         history_len: executed actions kept as each sample's history.
@@ -183,6 +189,8 @@ class SearchWrapper(gym.Wrapper):
         on_env_error: str = DEFAULTS.on_env_error,
         record_tails: bool = False,
         verify_restore: bool = True,
+        backup: str = DEFAULTS.backup,
+        unvisited_q: str = DEFAULTS.unvisited_q,
     ):
         super().__init__(env)
         self.record_tails = bool(record_tails)
@@ -191,7 +199,8 @@ class SearchWrapper(gym.Wrapper):
             num_candidates=num_candidates, num_simulations=num_simulations, rollout_depth=rollout_depth,
             rollout_horizon=rollout_horizon, prior=prior, gamma=gamma, c_puct=c_puct,
             action_selection=action_selection, reuse_tree=reuse_tree, normalize_q=normalize_q,
-            history_len=history_len, on_env_error=on_env_error)
+            history_len=history_len, on_env_error=on_env_error, backup=backup,
+            unvisited_q=unvisited_q)
         if prior == "log_prob" and not callable(getattr(policy, "log_prob", None)):
             raise PolicyError(f"prior='log_prob' but policy {type(policy).__name__} has no log_prob(obs, candidates)")
         self._adapter = find_adapter(env)  # raises SnapshotUnsupportedError with advice
@@ -211,6 +220,7 @@ class SearchWrapper(gym.Wrapper):
         self.task = task if task is not None else (env.spec.id if env.spec else type(env.unwrapped).__name__)
         self.instruction = instruction
         self.on_env_error = config.on_env_error
+        self.backup, self.unvisited_q = config.backup, config.unvisited_q
         self._probe = instability_probe(env)
         self.action_shape, self.discrete_n = candidate_layout(env.action_space)
         self.stats = SearchStats()
@@ -313,6 +323,7 @@ class SearchWrapper(gym.Wrapper):
                 tree, callbacks, num_simulations=self.num_simulations,
                 c_puct=self.c_puct, normalize_q=self.normalize_q,
                 horizon=self.rollout_depth + 1 if self.rollout_horizon == "root" else None,
+                backup=self.backup, unvisited_q=self.unvisited_q,
             )
         finally:
             t0 = time.perf_counter()
