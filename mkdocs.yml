@@ -20,6 +20,7 @@ nav:
   - Command line: cli.md
   - File formats: formats.md
   - Evaluation and benchmarks: evaluation.md
+  - The paper's method: paper.md
   - Troubleshooting: troubleshooting.md
   - API reference:
       - sva_gym: api/index.md

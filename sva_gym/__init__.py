@@ -11,6 +11,7 @@ The public names by stage (each stage is also a subpackage of the same name):
 - value: :class:`QModel`, :class:`PreferenceScorer`, :class:`TransformerQModel`, :func:`load_model`
 - act: :class:`BestOfNPolicy`
 - evaluate: :func:`evaluate_arms`, :func:`pass_at_k`
+- the paper's settings: :func:`paper_preset`, :data:`PAPER` (:mod:`sva_gym.presets`)
 """
 
 from sva_gym.act import BestOfNPolicy, CandidateScores, empirical_log_frequency
@@ -37,6 +38,7 @@ from sva_gym.evaluate import (
     wilson_interval,
 )
 from sva_gym.policies import EpsilonGreedyPolicy, GaussianPolicy, MixturePolicy
+from sva_gym.presets import PAPER, PaperPreset, paper_preset
 from sva_gym.protocols import LogProbPolicy, SamplingPolicy, StatefulEnv
 from sva_gym.search import (
     SearchConfig,
@@ -81,6 +83,8 @@ __all__ = [
     "MixturePolicy",
     "NoSuccessWarning",
     "OracleArm",
+    "PAPER",
+    "PaperPreset",
     "PolicyError",
     "PreferenceScorer",
     "QModel",
@@ -109,6 +113,7 @@ __all__ = [
     "envs",
     "evaluate_arms",
     "load_model",
+    "paper_preset",
     "pass_at_k",
     "pass_at_k_curve",
     "register_adapter",

@@ -120,7 +120,7 @@ def test_cli_eval_every_arm(tmp_path, capsys):
     out = capsys.readouterr().out
     res = EvalResults.from_json(tmp_path / "arms.json")
     assert res.arms == ["base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root",
-                        "preference-distance", "oracle"]
+                        "preference-distance", "paper", "oracle"]
     assert sorted({r.seed for r in res.records}) == [3, 4]  # held out: the last 2 of 5
     assert "Verifier gap" in out and (tmp_path / "arms.png").exists()
     task = json.loads((tmp_path / "results.json").read_text())["tasks"][0]

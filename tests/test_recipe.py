@@ -15,7 +15,7 @@ def _defaults(command, *required):
 
 
 SEARCH_FLAGS = ("num_candidates", "num_simulations", "rollout_depth", "rollout_horizon", "prior",
-                "gamma", "c_puct")
+                "gamma", "c_puct", "normalize_q", "backup", "unvisited_q")
 
 
 @pytest.mark.parametrize("command, required", [
@@ -27,6 +27,18 @@ def test_the_cli_searches_with_the_search_wrappers_defaults(command, required):
     wrapper = inspect.signature(sva_gym.SearchWrapper).parameters
     for name in SEARCH_FLAGS:
         assert args[name] == getattr(DEFAULTS, name) == wrapper[name].default, name
+
+
+def test_without_a_preset_the_pipeline_searches_as_the_search_wrapper():
+    from sva_gym.cli.main import _pipeline_settings
+    from sva_gym.suites.metaworld import Settings
+
+    args = _parser().parse_args(["eval", "--env", "CartPole-v1", "--policy", "random", "--seeds", "0:5"])
+    s = _pipeline_settings(args)
+    assert (s.normalize_q, s.backup, s.unvisited_q, s.preset) == (
+        DEFAULTS.normalize_q, DEFAULTS.backup, DEFAULTS.unvisited_q, None)
+    assert (Settings().normalize_q, Settings().backup, Settings().unvisited_q) == (
+        DEFAULTS.normalize_q, DEFAULTS.backup, DEFAULTS.unvisited_q)
 
 
 def test_the_cli_acts_with_best_of_n_defaults():

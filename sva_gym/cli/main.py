@@ -11,6 +11,10 @@ factories called with the env (``f(env) -> policy``), or ``random``.
     sva eval --env CartPole-v1 --policy examples/cartpole_policy.py:make_policy --seeds 0:50 --out ev
     sva scale / sva calibrate (same arguments as eval), sva bench metaworld --profile quick
     sva passk --env CartPole-v1 --policy examples/cartpole_policy.py:make_policy --seeds 0:5 --rollouts 16
+
+``--preset paper`` (or ``paper:BENCHMARK``) on ``search``, ``train``, ``eval``, ``scale``,
+``calibrate`` and ``bench`` takes the SVA paper's settings (:mod:`sva_gym.presets`) in place of
+the library's defaults; flags given explicitly still win.
 """
 
 from __future__ import annotations
@@ -216,7 +220,8 @@ def _cmd_search(args: argparse.Namespace) -> int:
         num_candidates=args.num_candidates, num_simulations=args.num_simulations,
         rollout_depth=args.rollout_depth, rollout_horizon=args.rollout_horizon, prior=args.prior,
         gamma=args.gamma, c_puct=args.c_puct, max_decisions=args.max_decisions, success=args.success,
-        on_env_error=args.on_env_error,
+        on_env_error=args.on_env_error, normalize_q=args.normalize_q, backup=args.backup,
+        unvisited_q=args.unvisited_q,
     )
     tasks = [t for t in args.tasks.split(",") if t] if args.tasks else None
     jobs = make_jobs(args.env, args.policy, args.seeds, tasks=tasks, task_kwarg=args.task_kwarg,
@@ -253,6 +258,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     hp = _qmodel_hyperparameters(args, {"epochs": args.epochs, "lr": args.lr, "batch_size": args.batch_size,
                                         "num_heads": args.num_heads, "seed": args.seed,
                                         "targets": args.targets})
+    hp = {**getattr(args, "preset_qmodel", {}), **hp}  # a preset's model, flags given win
     _check_file_out(args.out, "--out", args.overwrite)
     ds = ValueDataset.load(args.data)
     if args.min_visits > 1:
@@ -310,6 +316,8 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
     from sva_gym.suites.metaworld import Settings
 
     hp = _qmodel_hyperparameters(args, {"epochs": args.epochs})
+    hp = {**getattr(args, "preset_qmodel", {}), **hp}  # a preset's model, flags given win
+    preset = getattr(args, "preset", None)
     return Settings(
         seeds=tuple(args.seeds), split=args.split, val_seeds=tuple(args.val_seeds or ()),
         num_candidates=args.num_candidates, num_simulations=args.num_simulations,
@@ -319,7 +327,10 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
         lambda_p=args.lambda_p, lambda_select=args.lambda_select,
         oracle_depth=args.oracle_depth, qmodel=hp,
         q_targets=args.q_targets, q_bootstrap=args.q_bootstrap, frequency=args.frequency,
-        stop_on_success=not args.no_stop_on_success, success=args.success, **fixed,
+        stop_on_success=not args.no_stop_on_success, success=args.success,
+        normalize_q=args.normalize_q, backup=args.backup, unvisited_q=args.unvisited_q,
+        preset=None if preset is None else f"paper:{preset.benchmark}",
+        **({"paper_benchmark": preset.benchmark} if preset is not None else {}), **fixed,
     )
 
 
@@ -352,7 +363,8 @@ def _run_pipeline(args: argparse.Namespace, settings: Any) -> dict[str, Any]:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from sva_gym.suites.metaworld import ARMS
 
-    default = "base,sva" if args.q else ",".join(ARMS)
+    default = "base,sva" if args.q else ",".join(
+        a for a in ARMS if a != "paper" or args.preset is None)  # under a preset, sva is the paper's
     if args.arms is not None and (not args.arms.strip() or any(not a.strip() for a in args.arms.split(","))):
         raise ValueError(f"--arms must be comma-separated arm names like base,sva, got {args.arms!r}")
     arms = tuple(a.strip() for a in (args.arms or default).split(","))
@@ -386,9 +398,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if freq == "auto":
         freq = "exact" if q.info.discrete_n else "kde"
     lam = {"lambda_u": args.lambda_u, "lambda_p": args.lambda_p, "frequency": freq}
+    if args.preset is not None:  # the paper's act rule: the plain argmax of the score
+        from sva_gym.presets import paper_rule
+
+        rule = paper_rule()
+    else:
+        rule = {}
     build = {"base": lambda: BaseArm(policy),
-             "sva": lambda: BestOfNArm(policy, q, n=args.n, **lam),
-             "n1": lambda: BestOfNArm(policy, q, n=1, name="n1", **lam),
+             "sva": lambda: BestOfNArm(policy, q, n=args.n, **lam, **rule),
+             "n1": lambda: BestOfNArm(policy, q, n=1, name="n1", **lam, **rule),
              "vote": lambda: VoteArm(policy, n=args.n),
              "oracle": lambda: OracleArm(policy, n=args.n, depth=args.oracle_depth,
                                          gamma=args.gamma)}
@@ -435,6 +453,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         over["seeds"] = tuple(args.seeds)
     if args.max_decisions is not None:
         over["max_decisions"] = args.max_decisions
+    if args.preset is not None:
+        from sva_gym.suites.metaworld import PROFILES, paper_settings
+
+        if args.profile not in PROFILES:
+            raise ValueError(f"unknown profile {args.profile!r}; expected one of {sorted(PROFILES)}")
+        paper = paper_settings(PROFILES[args.profile], args.preset.benchmark)
+        over = {**{k: getattr(paper, k) for k in _PAPER_SETTINGS}, **over}
     args.out = args.out or f"runs/{args.suite}-{args.profile}"
     out = _check_dir_out(args.out, "--out", args.overwrite)
     if args.overwrite and (out / "log.txt").is_file():
@@ -447,7 +472,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 _ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root",
-         "preference-distance", "oracle")  # bench.ARMS
+         "preference-distance", "paper", "oracle")  # bench.ARMS
+
+# the Settings fields that suites.metaworld.paper_settings sets (sva bench --preset)
+_PAPER_SETTINGS = ("num_candidates", "num_simulations", "rollout_depth", "rollout_horizon",
+                   "search_prior", "gamma", "c_puct", "normalize_q", "unvisited_q", "backup",
+                   "search_every", "min_visits", "n", "lambda_u", "lambda_p", "val_seeds",
+                   "frequency", "qmodel", "q_targets", "q_bootstrap", "q_inputs", "split", "arms",
+                   "paper_benchmark", "preset")
 
 
 def _parse_split(text: str) -> tuple[int, int]:
@@ -502,9 +534,70 @@ def _search_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=discount, default=D.gamma, help=f"discount, in (0, 1] (default {D.gamma})")
     p.add_argument("--c-puct", type=non_negative_float, default=D.c_puct,
                    help=f"PUCT exploration weight (default {D.c_puct})")
+    p.add_argument("--normalize-q", action=argparse.BooleanOptionalAction, default=D.normalize_q,
+                   help="min-max normalise Q inside PUCT (default on; off: the raw Q, as in "
+                   "the paper)")
+    p.add_argument("--backup", choices=SearchConfig.CHOICES["backup"], default=D.backup,
+                   help="what each edge's Q averages: 'path' (the discounted rewards below it on "
+                   "the path plus the leaf's return) or 'leaf' (the leaf's rollout return, the "
+                   "paper's)")
+    p.add_argument("--unvisited-q", choices=SearchConfig.CHOICES["unvisited_q"],
+                   default=D.unvisited_q,
+                   help="PUCT's Q for an unvisited edge: its node's mean Q, or zero")
+    _preset_arg(p)
 
 
-def _parser() -> argparse.ArgumentParser:
+def _preset_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", type=_preset_type, default=None, metavar="paper[:BENCHMARK]",
+                   help="the SVA paper's settings (search, Q-model, act rule, budgets and lambdas "
+                   "of BENCHMARK: eb-habitat (default), eb-navigation, simpler, robotwin) in "
+                   "place of the library's defaults; flags given explicitly still win "
+                   "(docs/paper.md)")
+
+
+def _preset_type(text: str) -> Any:
+    from sva_gym.presets import parse_preset
+
+    try:
+        return parse_preset(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _preset_defaults(preset: Any, command: str) -> dict[str, Any]:
+    """The argparse defaults that ``--preset`` gives ``command`` (dests of its flags)."""
+    from dataclasses import asdict
+
+    qmodel = asdict(preset.qmodel)
+    if command == "bench":
+        return {}  # sva bench applies the preset to its profile (_cmd_bench)
+    if command == "train":
+        return {"preset_qmodel": qmodel}
+    c = preset.search
+    out = {"num_candidates": c.num_candidates, "num_simulations": c.num_simulations,
+           "rollout_depth": c.rollout_depth, "rollout_horizon": c.rollout_horizon,
+           "prior": c.prior, "gamma": c.gamma, "c_puct": c.c_puct,
+           "normalize_q": c.normalize_q, "backup": c.backup, "unvisited_q": c.unvisited_q}
+    if command == "search":
+        return out
+    qmodel.pop("targets")  # the pipeline makes the targets (q_targets) and fits them as they are
+    return {**out, "preset_qmodel": qmodel, "n": preset.act.n, "lambda_u": preset.act.lambda_u,
+            "lambda_p": preset.act.lambda_p, "frequency": preset.act.frequency,
+            "q_targets": "raw", "split": preset.split}
+
+
+def _given_preset(argv: Sequence[str] | None) -> Any:
+    """The preset named by ``--preset`` in ``argv`` (None: none), read before the full parse so
+    that its settings become the flags' defaults."""
+    pre = argparse.ArgumentParser(prog="sva", add_help=False)
+    pre.add_argument("--preset", type=_preset_type, default=None)
+    known, _ = pre.parse_known_args(sys.argv[1:] if argv is None else list(argv))
+    return known.preset
+
+
+def _parser(preset: Any = None) -> argparse.ArgumentParser:
+    """The ``sva`` parser; with ``preset`` (a :class:`~sva_gym.presets.PaperPreset`) its settings
+    are the defaults of the commands that take ``--preset``."""
     p = argparse.ArgumentParser(prog="sva", description="Search, Value, Act for frozen policies.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -568,6 +661,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="what the model is fitted to (default advantage: each candidate's return "
                    "minus its state's mean; raw: the MCTS returns)")
     qmodel_arg(t)
+    _preset_arg(t)
     t.add_argument("--min-visits", type=positive_int, default=1,
                    help="train on edges visited at least this often")
     t.add_argument("--quiet", action="store_true")
@@ -666,6 +760,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--max-decisions", type=positive_int, default=None,
                    help="cap every episode at this many decisions (a quick run of a profile's whole "
                         "pipeline; the results then say little)")
+    _preset_arg(b)
     b.set_defaults(fn=_cmd_bench)
 
     k = sub.add_parser("passk", help="pass@k of the frozen policy")
@@ -679,6 +774,10 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--json", help="write successes per seed and the curves here")
     k.add_argument("--overwrite", action="store_true", help="replace --plot / --json if they exist")
     k.set_defaults(fn=_cmd_passk)
+    if preset is not None:
+        for command, sp in (("search", s), ("train", t), ("eval", e), ("scale", sc),
+                            ("calibrate", ca), ("bench", b)):
+            sp.set_defaults(**_preset_defaults(preset, command))
     return p
 
 
@@ -686,7 +785,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``sva`` command."""
     from sva_gym.errors import SvaError
 
-    args = _parser().parse_args(argv)
+    args = _parser(_given_preset(argv)).parse_args(argv)
     try:
         return int(args.fn(args) or 0)
     except (SvaError, OSError, ValueError) as exc:

@@ -46,17 +46,20 @@ from sva_gym.evaluate.runner import (
 from sva_gym.sim.rollout import Episode, success_fn
 from sva_gym.value.qmodel import fit_targets
 
-__all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas", "run_suite",
-           "run_task", "search_dataset", "split_seeds", "task_env_and_policy",
+__all__ = ["ARMS", "PROFILES", "SUITES", "Settings", "TaskSpec", "choose_lambdas", "paper_settings",
+           "run_suite", "run_task", "search_dataset", "split_seeds", "task_env_and_policy",
            "verifier_gap_lines"]
 
 # "preference": the preference scorer on pairs from every search node (the samples SVA's Q is
 # trained on), ordered by their MCTS Q-values; "preference-root": on pairs from the search
 # roots only, as the SVA paper's RoboTwin preference baseline; "preference-distance": every
 # node's candidates ordered by closeness to the node's best-searched candidate, RoboMonkey's
-# synthetic single-step labels (PreferenceScorer(labels="distance"))
+# synthetic single-step labels (PreferenceScorer(labels="distance")); "paper": the SVA paper's
+# Q-model recipe and act rule (sva_gym.presets.paper_preset(Settings.paper_benchmark)) fitted on
+# the same searched samples as "sva" (the search is the suite's, not the paper's backup and
+# budgets: that costs a second search; `sva bench --preset paper` runs the whole pipeline so)
 ARMS = ("base", "sva", "no-mcts", "vote", "n1", "preference", "preference-root",
-        "preference-distance", "oracle")
+        "preference-distance", "paper", "oracle")
 
 LAMBDA_RULES = ("best", "paired")  # Settings.lambda_select, choose_lambdas(rule=)
 SCALE_SCORERS = ("sva", "preference")  # Settings.scale_scorers: who the scaling sweep runs
@@ -121,6 +124,40 @@ class Settings:
     q_inputs: str = "chunk"
     stop_on_success: bool = True
     success: str = "info"
+    # the search's PUCT and backup (SearchConfig's): min-max normalised Q, the Q of unvisited
+    # edges ("mean" or "zero"), and what each edge averages ("path" or "leaf", the paper's)
+    normalize_q: bool = True
+    unvisited_q: str = "mean"
+    backup: str = "path"
+    # the paper's benchmark whose lambdas the "paper" arm uses (sva_gym.presets.PAPER_BENCHMARKS;
+    # Meta-World's continuous tabletop chunks are nearest SimplerEnv's)
+    paper_benchmark: str = "simpler"
+    # the preset applied to the whole pipeline (paper_settings: "paper:BENCHMARK"; None: the
+    # library's recipe); with one, every best-of-N arm plays the paper's argmax rule
+    preset: str | None = None
+
+
+def paper_settings(base: Settings, benchmark: str = "eb-habitat") -> Settings:
+    """``base`` with the SVA paper's method for ``benchmark`` (:func:`sva_gym.presets.paper_preset`):
+    its search (budgets, PUCT on raw Q, the leaf-return backup, a search at every decision), its
+    Q-model on raw targets, its fixed lambdas (no sweep) with exact-match ``log p``, and its
+    search:held-out split. Seeds, episode caps and the arms stay ``base``'s, less ``"paper"``
+    (the ``sva`` arm is the paper's form then)."""
+    from sva_gym.presets import paper_preset
+
+    p = paper_preset(benchmark)
+    c = p.search
+    qmodel = {k: v for k, v in asdict(p.qmodel).items() if k != "targets"}
+    return replace(
+        base, num_candidates=c.num_candidates, num_simulations=c.num_simulations,
+        rollout_depth=c.rollout_depth, rollout_horizon=c.rollout_horizon, search_prior=c.prior,
+        gamma=c.gamma, c_puct=c.c_puct, normalize_q=c.normalize_q, unvisited_q=c.unvisited_q,
+        backup=c.backup, search_every=1, min_visits=1, n=p.act.n, lambda_u=p.act.lambda_u,
+        lambda_p=p.act.lambda_p, val_seeds=(), frequency=p.act.frequency, qmodel=qmodel,
+        q_targets="raw", q_bootstrap=0, q_inputs="chunk", split=p.split,
+        arms=tuple(a for a in base.arms if a != "paper"), paper_benchmark=p.benchmark,
+        preset=f"paper:{p.benchmark}",
+    )
 
 
 def split_seeds(seeds: Sequence[int], split: tuple[int, int] = (3, 2)) -> tuple[list, list]:
@@ -150,7 +187,8 @@ def search_dataset(env: gym.Env, policy: Any, seeds: Sequence[int], s: Settings,
                       num_simulations=s.num_simulations, rollout_depth=s.rollout_depth,
                       rollout_horizon=s.rollout_horizon, prior=s.search_prior, gamma=s.gamma,
                       c_puct=s.c_puct, dataset=ds, task=task or None,
-                      record_tails=s.q_bootstrap > 0)
+                      record_tails=s.q_bootstrap > 0, normalize_q=s.normalize_q,
+                      unvisited_q=s.unvisited_q, backup=s.backup)
     t0, wins = time.perf_counter(), 0
     limit = max_decisions if max_decisions is not None else s.max_decisions
     is_success = success_fn(s.success)
@@ -171,7 +209,7 @@ def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str,
     for lu in s.lambda_u_grid:
         for lp in s.lambda_p_grid:
             name = f"lambda_u={lu},lambda_p={lp}"
-            arm = BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
+            arm = _best_of_n(policy, q, s, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
                              name=name)
             res = evaluate_arms(env, policy, [arm], s.val_seeds, success=s.success, task=task,
                                 stop_on_success=s.stop_on_success, policy_seed=1,
@@ -180,6 +218,23 @@ def _lambda_sweep(env: gym.Env, policy: Any, q: Any, s: Settings, task: str,
                          "episodes": len(res), "arm": name})
             results = results + res
     return rows, results
+
+
+def _best_of_n(policy: Any, scorer: Any, s: Settings, **kwargs: Any) -> BestOfNArm:
+    """A best-of-N arm; under a preset (``s.preset``) it plays the paper's argmax rule."""
+    from sva_gym.presets import paper_rule
+
+    return BestOfNArm(policy, scorer, **kwargs, **(paper_rule() if s.preset else {}))
+
+
+def _paper_arm(policy: Any, q: Any, s: Settings) -> BestOfNArm:
+    """The "paper" arm: ``s.n`` candidates scored by the paper's Q-model ``q`` under the paper's
+    act rule for ``s.paper_benchmark`` (its lambdas, exact-match ``log p``, plain argmax)."""
+    from sva_gym.presets import paper_preset, paper_rule
+
+    act = paper_preset(s.paper_benchmark).act
+    return BestOfNArm(policy, q, n=s.n, lambda_u=act.lambda_u, lambda_p=act.lambda_p,
+                      frequency=act.frequency, name="paper", **paper_rule())
 
 
 def _check_rule(rule: str) -> None:
@@ -255,6 +310,13 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     if s.frequency not in FREQUENCIES:
         raise ValueError(f"unknown frequency {s.frequency!r}; expected one of "
                          f"{', '.join(map(repr, FREQUENCIES))}")
+    from sva_gym.presets import PAPER_BENCHMARKS
+    from sva_gym.search.config import SearchConfig
+
+    SearchConfig(backup=s.backup, unvisited_q=s.unvisited_q, normalize_q=s.normalize_q)  # checks them
+    if s.paper_benchmark not in PAPER_BENCHMARKS:
+        raise ValueError(f"unknown paper_benchmark {s.paper_benchmark!r}; expected one of "
+                         f"{', '.join(map(repr, PAPER_BENCHMARKS))}")
     if s.q_inputs not in ("chunk", "centred", "centred-first"):
         raise ValueError(f"unknown q_inputs {s.q_inputs!r}; expected one of 'chunk', 'centred', "
                          "'centred-first'")
@@ -322,6 +384,14 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         out["no_mcts_data"] = {"samples": len(ds_mc), "env_steps": steps}
         models["no-mcts"] = new_q().fit(targets(ds_mc, "no_mcts_q_bootstrap"))
         stage("no_mcts_data_and_fit", t0)
+    if "paper" in s.arms:
+        from sva_gym.presets import paper_preset
+
+        t0 = time.perf_counter()
+        # the paper's recipe on every searched sample: raw returns, normalised by their mean/std
+        models["paper"] = paper_preset(s.paper_benchmark).q_model(progress=False).fit(ds)
+        out["paper"] = {"benchmark": s.paper_benchmark, "samples": len(ds)}
+        stage("fit_paper", t0)
     scaled_preference = (bool(s.scale_ns) and "preference" in s.scale_scorers) or \
         s.duel_repeats > 0
     for arm, root_only, labels in (("preference", False, "value"),
@@ -344,12 +414,12 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     out["lambda_used"] = {"lambda_u": lu, "lambda_p": lp}
     builders = {
         "base": lambda: BaseArm(policy),
-        "sva": lambda: BestOfNArm(policy, q, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
+        "sva": lambda: _best_of_n(policy, q, s, n=s.n, lambda_u=lu, lambda_p=lp, frequency=freq,
                                   name="sva"),
-        "no-mcts": lambda: BestOfNArm(policy, models["no-mcts"], n=s.n, lambda_u=lu,
+        "no-mcts": lambda: _best_of_n(policy, models["no-mcts"], s, n=s.n, lambda_u=lu,
                                       lambda_p=lp, frequency=freq, name="no-mcts"),
         "vote": lambda: VoteArm(policy, n=s.n, name="vote"),
-        "n1": lambda: BestOfNArm(policy, q, n=1, lambda_u=lu, lambda_p=lp, frequency=freq,
+        "n1": lambda: _best_of_n(policy, q, s, n=1, lambda_u=lu, lambda_p=lp, frequency=freq,
                                  name="n1"),
         "preference": lambda: BestOfNArm(policy, models["preference"], n=s.n, lambda_u=0.0,
                                          lambda_p=0.0, name="preference"),
@@ -358,6 +428,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         "preference-distance": lambda: BestOfNArm(policy, models["preference-distance"], n=s.n,
                                                   lambda_u=0.0, lambda_p=0.0,
                                                   name="preference-distance"),
+        "paper": lambda: _paper_arm(policy, models["paper"], s),
         "oracle": lambda: OracleArm(policy, n=s.n, depth=s.oracle_depth, gamma=s.gamma),
     }
     out["episodes"] = []
@@ -374,7 +445,7 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
         arms = []
         for scorer in s.scale_scorers:
             if scorer == "sva":
-                arms += [BestOfNArm(policy, q, n=n, lambda_u=lu, lambda_p=lp, frequency=freq,
+                arms += [_best_of_n(policy, q, s, n=n, lambda_u=lu, lambda_p=lp, frequency=freq,
                                     name=f"N={n}") for n in s.scale_ns]
             else:
                 arms += [BestOfNArm(policy, models["preference"], n=n, lambda_u=0.0,
