@@ -47,6 +47,12 @@ ARMS = {  # one sentence per arm of the Meta-World tables
     "oracle": "the simulator itself: each candidate executed from a snapshot and followed by "
               "`oracle_depth` policy decisions, the best discounted return (success first) "
               "wins; a reference for what a better verifier could pick, not deployable.",
+    "paper": "the SVA paper's Q-model recipe and act rule (`sva_gym.paper_preset`, SimplerEnv's "
+             "lambdas, exact-match log p) fitted on the same searched samples as `sva`: raw "
+             "returns normalised by their mean and std, Smooth-L1 on the ensemble mean, one "
+             "network of 5 heads of width 512, 5 epochs of batch 8 at lr 1e-4. The search is the "
+             "profile's, not the paper's backup and budgets (`sva bench --preset paper` runs "
+             "those).",
 }
 
 
@@ -309,6 +315,15 @@ def _settings_lines(s: dict[str, Any], profile: str) -> list[str]:
     ])
 
 
+def _unmeasured_arms(rec: dict[str, Any]) -> list[str]:
+    """The arms described here that the record's runs did not have: named, with no numbers."""
+    missing = [a for a in ARMS if a not in rec["profile_settings"]["arms"]]
+    if not missing:
+        return []
+    return ["Arms of today's profiles that no run below had, so no table here has a number for "
+            "them yet:", "", *terms([(f"`{a}`", ARMS[a]) for a in missing])]
+
+
 def metaworld(rec: dict[str, Any], heading: str = "###") -> list[str]:
     profile = rec["profile"]
     t = rec["tables"]
@@ -325,6 +340,7 @@ def metaworld(rec: dict[str, Any], heading: str = "###") -> list[str]:
            *_settings_lines(rec["profile_settings"], profile),
            "Arms (every table below):", "",
            *terms([(f"`{a}`", ARMS[a]) for a in rec["profile_settings"]["arms"]]),
+           *_unmeasured_arms(rec),
            "Columns: **success** is the share of held-out episodes that reached the task's "
            "success flag; **sva minus it** is SVA's success minus the arm's on the same "
            "episodes (same task, seed and policy stream); **95% CI, episodes** resamples "
