@@ -1,0 +1,305 @@
+"""The generalisation suite: the library's defaults on tasks and policies they were not tuned on.
+
+Every cell is one (task, policy) pair run with the defaults of ``SearchWrapper``,
+``QModel`` and ``BestOfNPolicy``, nothing chosen per cell. The tasks are split once,
+before any result was looked at, into tuning tasks (where settings may be decided) and
+held-out tasks (reported only once the settings are fixed):
+
+- Meta-World v3 tasks outside the ``metaworld`` suite, each with three policy kinds: the
+  scripted expert with symmetric per-chunk Gaussian noise (``noisy-expert``), and two
+  policies behaviour-cloned from a few clean scripted episodes, whose mistakes come from
+  learning (``bc-gaussian``, ``bc-diffusion``).
+- Gymnasium MuJoCo tasks with a Stable-Baselines3 PPO agent trained briefly (``ppo``).
+
+Per cell the arms are the base policy, SVA (search, fit, safe best-of-N), the
+"without MCTS" ablation (the same simulator budget spent on plain rollouts), and the
+simulator oracle, with paired 95% intervals of SVA minus each, and the Q-model's check on
+held-back searched states (its pairwise ranking accuracy).
+
+    sva bench generalisation --split tuning --out runs/gen-tuning
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sva_gym.data.dataset import ValueDataset
+from sva_gym.evaluate.metrics import paired_difference
+from sva_gym.evaluate.results import EvalResults
+from sva_gym.evaluate.runner import BaseArm, BestOfNArm, OracleArm, evaluate_arms
+from sva_gym.search.rollouts import collect_rollout_returns
+from sva_gym.search.wrapper import SearchWrapper
+from sva_gym.value.qmodel import QModel
+
+__all__ = ["CELLS", "GenSettings", "HELD_OUT", "TUNING", "cells", "run_cell", "run_generalisation",
+           "summarise"]
+
+# The split, fixed before any run: Meta-World tasks in sorted order, every fourth one (from
+# the first) for tuning; the Gymnasium MuJoCo balance task for tuning, three others held out.
+_MW = ("button-press-v3", "coffee-button-v3", "dial-turn-v3", "door-close-v3", "door-open-v3",
+       "drawer-close-v3", "drawer-open-v3", "faucet-open-v3", "handle-press-v3", "lever-pull-v3",
+       "plate-slide-v3", "reach-v3", "sweep-into-v3", "window-open-v3")
+MW_TUNING = _MW[::4]
+MW_HELD_OUT = tuple(t for t in _MW if t not in MW_TUNING)
+MUJOCO_TUNING = ("InvertedPendulum-v5",)
+MUJOCO_HELD_OUT = ("InvertedDoublePendulum-v5", "Hopper-v5", "Reacher-v5")
+MW_POLICIES = ("noisy-expert", "bc-gaussian", "bc-diffusion")
+
+TUNING = tuple((t, k) for t in MW_TUNING for k in MW_POLICIES) + tuple(
+    (t, "ppo") for t in MUJOCO_TUNING)
+HELD_OUT = tuple((t, k) for t in MW_HELD_OUT for k in MW_POLICIES) + tuple(
+    (t, "ppo") for t in MUJOCO_HELD_OUT)
+CELLS = {"tuning": TUNING, "held-out": HELD_OUT}
+ARMS = ("base", "sva", "no-mcts", "oracle")
+SURVIVAL = ("InvertedPendulum-v5", "InvertedDoublePendulum-v5")  # success = reach the time limit
+RETURN_BASED = ("Hopper-v5", "Reacher-v5")  # no success signal: compared by episode return
+
+
+@dataclass(frozen=True)
+class GenSettings:
+    """Everything a cell runs with; the library's defaults wherever a default exists."""
+
+    search_seeds: tuple[int, ...] = tuple(range(6))
+    eval_seeds: tuple[int, ...] = tuple(range(1000, 1020))
+    horizon: int = 300  # env steps per episode (searched and evaluated alike)
+    num_candidates: int = 8
+    num_simulations: int = 16
+    rollout_depth: int = 4
+    n: int = 16  # act-time candidates (BestOfNPolicy's default)
+    oracle_n: int = 8
+    oracle_depth: int = 2
+    chunk: int = 5  # Meta-World: steps per candidate of the noisy expert and the diffusion policy
+    expert_sigma: float = 1.0
+    bc_episodes: int = 10  # clean scripted episodes the BC policies are cloned from
+    bc_seed: int = 5000  # reset seed of the first of them (never a search or eval seed)
+    ppo_steps: int = 20_000
+    arms: tuple[str, ...] = ARMS
+    qmodel: dict[str, Any] = field(default_factory=dict)  # QModel hyperparameters (default: none)
+
+
+def cells(split: str, tasks: list[str] | None = None, policies: list[str] | None = None
+          ) -> list[tuple[str, str]]:
+    """The (task, policy) cells of ``split`` (``"tuning"`` or ``"held-out"``), optionally
+    only some tasks or policy kinds."""
+    if split not in CELLS:
+        raise ValueError(f"unknown split {split!r}; expected one of {sorted(CELLS)}")
+    out = [c for c in CELLS[split] if (tasks is None or c[0] in tasks)
+           and (policies is None or c[1] in policies)]
+    if not out:
+        raise ValueError(f"no cell of split {split!r} has task in {tasks} and policy in {policies}; "
+                         f"its cells: {list(CELLS[split])}")
+    return out
+
+
+def _make_env(task: str, horizon: int) -> gym.Env:
+    if task.endswith("-v3"):
+        from sva_gym.adapters.metaworld import make_metaworld
+
+        return gym.wrappers.TimeLimit(make_metaworld(task), max_episode_steps=horizon)
+    return gym.make(task, max_episode_steps=horizon)
+
+
+def _policy(task: str, kind: str, s: GenSettings, cache_dir: Path) -> Any:
+    """The frozen policy of a cell (learned ones trained once and cached in ``cache_dir``)."""
+    if kind == "noisy-expert":
+        from sva_gym.adapters.experts import metaworld_expert
+
+        return metaworld_expert(task, sigma=s.expert_sigma, chunk=s.chunk, noise="chunk", seed=0)
+    if kind in ("bc-gaussian", "bc-diffusion"):
+        import metaworld.policies
+
+        from sva_gym.policies.bc import DiffusionBCPolicy, GaussianBCPolicy, fit_cached, record_demonstrations
+
+        controller = metaworld.policies.ENV_POLICY_MAP[task]().get_action
+        env = _make_env(task, s.horizon)
+
+        def demos():
+            return record_demonstrations(env, controller, episodes=s.bc_episodes, seed=s.bc_seed,
+                                         max_steps=s.horizon)
+
+        bounds = {"low": env.action_space.low.tolist(), "high": env.action_space.high.tolist()}
+        pol = (GaussianBCPolicy(**bounds) if kind == "bc-gaussian"
+               else DiffusionBCPolicy(horizon=s.chunk, **bounds))
+        return fit_cached(pol, demos, key={"task": task, "episodes": s.bc_episodes,
+                                           "seed": s.bc_seed, "max_steps": s.horizon},
+                          cache_dir=cache_dir)
+    if kind == "ppo":
+        from sva_gym.errors import require_package
+        from sva_gym.policies.sb3 import SB3Policy
+
+        sb3 = require_package("stable_baselines3", extra="sb3")
+        path = cache_dir / f"ppo-{task}-{s.ppo_steps}.zip"
+        if path.exists():
+            model = sb3.PPO.load(path, device="cpu")
+        else:
+            model = sb3.PPO("MlpPolicy", _make_env(task, 1000), seed=0, verbose=0, device="cpu")
+            model.learn(s.ppo_steps)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.stem}-{os.getpid()}.zip")
+            model.save(tmp)
+            os.replace(tmp, path)
+        return SB3Policy(model, seed=0)
+    raise ValueError(f"unknown policy kind {kind!r}; expected one of {MW_POLICIES + ('ppo',)}")
+
+
+def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
+             cache_dir: str | os.PathLike = "runs/policy-cache") -> dict[str, Any]:
+    """Search, fit and evaluate one cell; a JSON-ready dict of its results."""
+    s = settings or GenSettings()
+    t0 = time.perf_counter()
+    cache = Path(cache_dir)
+    policy = _policy(task, kind, s, cache)
+    success = "survive" if task in SURVIVAL else "info"
+    per_step = 1 if kind in ("bc-gaussian", "ppo") else s.chunk
+    decisions = s.horizon // per_step
+    env = _make_env(task, s.horizon)
+    ds = ValueDataset()
+    wrapper = SearchWrapper(env, policy, num_candidates=s.num_candidates,
+                            num_simulations=s.num_simulations, rollout_depth=s.rollout_depth,
+                            dataset=ds, seed=0)
+    wrapper.collect(s.search_seeds, success=success, max_decisions=decisions, progress=False)
+    search_steps = wrapper.stats.env_steps
+    t_search = time.perf_counter() - t0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        q = QModel(progress=False, **s.qmodel).fit(ds)
+    arms: list[Any] = [BaseArm(policy), BestOfNArm(policy, q, n=s.n, name="sva")]
+    check_nm = None
+    if "no-mcts" in s.arms:
+        ds_mc, _ = collect_rollout_returns(
+            lambda: _make_env(task, s.horizon), policy, s.search_seeds,
+            num_candidates=s.num_candidates, rollouts_per_decision=s.num_simulations,
+            rollout_depth=s.rollout_depth, max_decisions=decisions, step_budget=search_steps)
+        with warnings.catch_warnings(record=True):
+            warnings.simplefilter("always")
+            q_mc = QModel(progress=False, **s.qmodel).fit(ds_mc)
+        check_nm = q_mc.selection_check
+        arms.append(BestOfNArm(policy, q_mc, n=s.n, name="no-mcts"))
+    if "oracle" in s.arms:
+        arms.append(OracleArm(policy, n=s.oracle_n, depth=s.oracle_depth))
+    t_fit = time.perf_counter() - t0 - t_search
+    res = evaluate_arms(lambda: _make_env(task, s.horizon), policy, arms, s.eval_seeds,
+                        success=success, task=task, max_decisions=decisions)
+    return {
+        "task": task, "policy": kind,
+        "success_rule": "return" if task in RETURN_BASED else success, "samples": len(ds),
+        "search_env_steps": int(search_steps),
+        "check": None if q.selection_check is None else q.selection_check.to_json(),
+        "no_mcts_check": None if check_nm is None else check_nm.to_json(),
+        "falls_back": bool(arms[1].best.falls_back),
+        "warnings": sorted({str(w.message)[:160] for w in caught}),
+        "arms": _arm_table(res),
+        "seconds": {"search": round(t_search, 1), "fit": round(t_fit, 1),
+                    "total": round(time.perf_counter() - t0, 1)},
+        "episodes": json.loads(res.to_json())["episodes"],
+    }
+
+
+def _arm_table(res: EvalResults, ref: str = "sva") -> dict[str, Any]:
+    out = {}
+    for arm in res.arms:
+        recs = res.select(arm)
+        row = {"success": float(np.mean([r.success for r in recs])),
+               "return": float(np.mean([r.episode_return for r in recs])), "episodes": len(recs)}
+        if arm != ref:
+            a = {(r.seed, r.repeat): r for r in res.select(ref)}
+            pairs = [(a[(r.seed, r.repeat)], r) for r in recs if (r.seed, r.repeat) in a]
+            d, lo, hi = paired_difference([x.success for x, _ in pairs], [y.success for _, y in pairs])
+            dr, rlo, rhi = paired_difference([x.episode_return for x, _ in pairs],
+                                             [y.episode_return for _, y in pairs])
+            row.update({f"{ref}_minus": d, "low": lo, "high": hi, f"{ref}_minus_return": dr,
+                        "return_low": rlo, "return_high": rhi})
+        out[arm] = row
+    return out
+
+
+def _run_one(args: tuple[str, str, GenSettings, str, str]) -> dict[str, Any]:
+    task, kind, s, cache_dir, out = args
+    path = Path(out) / f"{task}__{kind}.json"
+    if path.exists():  # a finished cell is kept: rerunning the command resumes
+        return json.loads(path.read_text())
+    result = run_cell(task, kind, s, cache_dir=cache_dir)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(result))
+    os.replace(tmp, path)
+    return result
+
+
+def run_generalisation(split: str, out: str | os.PathLike, *, settings: GenSettings | None = None,
+                       tasks: list[str] | None = None, policies: list[str] | None = None,
+                       jobs: int = 1, cache_dir: str | os.PathLike | None = None,
+                       progress: bool = True) -> dict[str, Any]:
+    """Run every cell of ``split`` into ``out`` (one JSON per cell, kept across reruns) and
+    write ``out/summary.json``; returns the summary (:func:`summarise`)."""
+    s = settings or GenSettings()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = str(cache_dir if cache_dir is not None else out / "policy-cache")
+    todo = [(t, k, s, cache, str(out)) for t, k in cells(split, tasks, policies)]
+    (out / "settings.json").write_text(json.dumps({"split": split, **asdict(s)}, indent=1))
+    if jobs > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(jobs) as pool:
+            results = []
+            for r in pool.imap_unordered(_run_one, todo):
+                results.append(r)
+                if progress:
+                    print(_line(r), flush=True)
+    else:
+        results = []
+        for job in todo:
+            results.append(_run_one(job))
+            if progress:
+                print(_line(results[-1]), flush=True)
+    summary = summarise(results)
+    summary["split"] = split
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _line(r: dict[str, Any]) -> str:
+    a = r["arms"]
+    acc = r["check"]["accuracy"] if r["check"] else float("nan")
+    cols = "  ".join(f"{k} {v['success']:.2f}/{v['return']:.1f}" for k, v in a.items())
+    return f"{r['task']:<26} {r['policy']:<13} {cols}  ranking {acc:.2f}  {r['seconds']['total']:.0f} s"
+
+
+def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]:
+    """Per-cell rows, and the mean over cells of SVA minus each arm (success and return)."""
+    rows = []
+    for r in sorted(results, key=lambda x: (x["task"], x["policy"])):
+        row = {"task": r["task"], "policy": r["policy"], "rule": r["success_rule"],
+               "ranking_accuracy": r["check"]["accuracy"] if r["check"] else None,
+               "check_ok": r["check"]["ok"] if r["check"] else None, "falls_back": r["falls_back"],
+               "seconds": r["seconds"]["total"]}
+        for arm, v in r["arms"].items():
+            row[f"{arm}_success"], row[f"{arm}_return"] = v["success"], v["return"]
+            if arm != ref:
+                row[f"{arm}_diff"], row[f"{arm}_low"], row[f"{arm}_high"] = (
+                    v[f"{ref}_minus"], v["low"], v["high"])
+                row[f"{arm}_rdiff"], row[f"{arm}_rlow"], row[f"{arm}_rhigh"] = (
+                    v[f"{ref}_minus_return"], v["return_low"], v["return_high"])
+        rows.append(row)
+    info_rows = [r for r in rows if r["rule"] in ("info", "survive")]
+    mean = {}
+    for arm in ("base", "no-mcts", "oracle"):
+        vals = [r[f"{arm}_diff"] for r in info_rows if f"{arm}_diff" in r]
+        if vals:
+            mean[f"sva_minus_{arm}"] = float(np.mean(vals))
+    below = [f"{r['task']}/{r['policy']}" for r in rows if "base_high" in r and r["base_high"] < 0]
+    return {"cells": rows, "mean": mean, "below_base": below}
+
+
+def settings_with(**changes: Any) -> GenSettings:
+    """:class:`GenSettings` with some fields changed (the CLI's flags)."""
+    return replace(GenSettings(), **changes)

@@ -1,0 +1,81 @@
+"""The generalisation suite: its fixed split, its tables, and one real cell end to end."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sva_gym.evaluate.results import EpisodeRecord, EvalResults
+from sva_gym.suites import generalisation as gen
+
+
+def test_the_split_is_fixed_and_disjoint():
+    assert gen.MW_TUNING == ("button-press-v3", "door-open-v3", "handle-press-v3", "sweep-into-v3")
+    assert len(gen.MW_HELD_OUT) == 10 and not set(gen.MW_TUNING) & set(gen.MW_HELD_OUT)
+    assert not set(gen.MUJOCO_TUNING) & set(gen.MUJOCO_HELD_OUT)
+    held = {t for t, _ in gen.HELD_OUT}
+    assert not held & {t for t, _ in gen.TUNING}
+    # three policy kinds per Meta-World task, PPO on each Gymnasium MuJoCo task
+    assert len(gen.HELD_OUT) == 10 * 3 + 3 and len(gen.TUNING) == 4 * 3 + 1
+    assert gen.cells("tuning", tasks=["door-open-v3"]) == [
+        ("door-open-v3", "noisy-expert"), ("door-open-v3", "bc-gaussian"),
+        ("door-open-v3", "bc-diffusion")]
+    with pytest.raises(ValueError, match="unknown split 'test'; expected one of"):
+        gen.cells("test")
+    with pytest.raises(ValueError, match="no cell of split 'tuning' has task in"):
+        gen.cells("tuning", tasks=["reach-v3"])
+
+
+def _rec(arm, seed, success, ret):
+    return EpisodeRecord(arm=arm, task="t", seed=seed, success=success, episode_return=ret,
+                         length=10, decisions=2, invalid_steps=0, terminated=False,
+                         truncated=True, propose_seconds=0.0, score_seconds=0.0,
+                         choose_seconds=0.0)
+
+
+def test_arm_table_pairs_each_arm_with_sva_by_seed():
+    res = EvalResults([_rec("base", 0, False, 1.0), _rec("base", 1, True, 3.0),
+                       _rec("sva", 0, True, 2.0), _rec("sva", 1, True, 5.0)])
+    t = gen._arm_table(res)
+    assert t["sva"] == {"success": 1.0, "return": 3.5, "episodes": 2}
+    b = t["base"]
+    assert (b["success"], b["return"], b["sva_minus"], b["sva_minus_return"]) == (0.5, 2.0, 0.5, 1.5)
+    assert b["low"] <= 0.5 <= b["high"] and b["return_low"] == 1.0 and b["return_high"] == 2.0
+
+
+def test_summary_means_success_cells_only_and_names_cells_below_base():
+    def cell(task, rule, base, sva, low, high):
+        return {"task": task, "policy": "p", "success_rule": rule, "check": None,
+                "falls_back": False, "seconds": {"total": 1.0},
+                "arms": {"base": {"success": base, "return": 0.0, "sva_minus": sva - base,
+                                  "low": low, "high": high, "sva_minus_return": 2.0,
+                                  "return_low": 1.0, "return_high": 3.0},
+                         "sva": {"success": sva, "return": 2.0}}}
+
+    s = gen.summarise([cell("a", "info", 0.2, 0.6, 0.1, 0.7), cell("b", "info", 0.5, 0.3, -0.4, -0.05),
+                       cell("c", "return", 0.0, 0.0, 0.0, 0.0)])
+    assert s["mean"] == {"sva_minus_base": pytest.approx(0.1)}  # (0.4 - 0.2) / 2; "c" left out
+    assert s["below_base"] == ["b/p"]
+    assert [r["task"] for r in s["cells"]] == ["a", "b", "c"]
+    assert s["cells"][2]["base_rdiff"] == 2.0
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_tiny_cell_runs_end_to_end_and_resumes(tmp_path):
+    pytest.importorskip("metaworld")
+    s = gen.GenSettings(search_seeds=(0, 1), eval_seeds=(1000, 1001), horizon=30,
+                        arms=("base", "sva", "oracle"))
+    summary = gen.run_generalisation("tuning", tmp_path, settings=s, tasks=["button-press-v3"],
+                                     policies=["noisy-expert"], progress=False)
+    (row,) = summary["cells"]
+    assert row["task"] == "button-press-v3" and {"base_success", "sva_success",
+                                                 "oracle_success"} <= set(row)
+    cell = json.loads((tmp_path / "button-press-v3__noisy-expert.json").read_text())
+    assert len(cell["episodes"]) == 3 * 2 and cell["samples"] > 0
+    # base and sva play the same seeds; a rerun keeps the finished cell as it is
+    before = (tmp_path / "button-press-v3__noisy-expert.json").read_text()
+    gen.run_generalisation("tuning", tmp_path, settings=s, tasks=["button-press-v3"],
+                           policies=["noisy-expert"], progress=False)
+    assert (tmp_path / "button-press-v3__noisy-expert.json").read_text() == before
+    assert np.isfinite(row["base_return"])
