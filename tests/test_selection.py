@@ -155,3 +155,35 @@ def test_best_of_n_refuses_bad_settings_and_bad_scores():
     with pytest.raises(ValueError, match=r"Short.predict\(obs, candidates\) must return a mean and a "
                                          r"std of one number per candidate \(2\), got 1 and 1"):
         BestOfNPolicy(pi, Short(), n=2).act(None)
+
+
+def test_validate_keeps_the_rule_where_it_wins_and_the_policy_where_it_loses():
+    from conftest import RandomDiscrete
+
+    from sva_gym.sim.envs import BanditEnv
+
+    env = BanditEnv([0.0, 1.0, 0.5])  # success: pulling arm 1
+    pi = RandomDiscrete(3)
+    right = BestOfNPolicy(pi, TableQ([0.0, 1.0, 0.5], std=[0.1, 0.1, 0.1]), n=16)
+    v = right.validate(env, range(10))
+    assert list(v.options) == ["policy", "margin=4", "margin=1", "margin=0"]
+    assert all(v.options[k] == {"success": 1.0, "return": 1.0, "episodes": 10}
+               for k in ("margin=1", "margin=0"))
+    # margin 4 asks a gain above 4 * sqrt(0.1**2 + 0.1**2) = 0.57: from arm 2 (gain 0.5) it stays
+    assert 0.0 < v.options["policy"]["success"] < v.options["margin=4"]["success"] < 1.0
+    # margins 1 and 0 win alike: the more cautious is kept
+    assert (v.chosen, v.margin, right.margin, right.falls_back) == ("margin=1", 1.0, 1.0, False)
+    assert right.validation is v
+
+    wrong = BestOfNPolicy(pi, TableQ([1.0, 0.0, 0.5]), n=16)  # over-rates arm 0
+    v = wrong.validate(env, range(10), margins=(0.0,))
+    assert v.options["margin=0"]["success"] == 0.0 and (v.chosen, v.margin) == ("policy", None)
+    assert wrong.falls_back
+    pi.seed(3)
+    twin = RandomDiscrete(3)
+    twin.seed(3)
+    assert [wrong.act(None) for _ in range(5)] == [twin.sample(None, 1)[0] for _ in range(5)]
+    with pytest.raises(ValueError, match="validate needs at least one validation seed"):
+        wrong.validate(env, [])
+    with pytest.raises(ValueError, match="margins must be finite numbers >= 0"):
+        wrong.validate(env, [0], margins=(-1.0,))

@@ -32,16 +32,35 @@ from typing import Any, Protocol
 import numpy as np
 
 from sva_gym.errors import SelectionWarning
+from sva_gym.policies.seeding import derive_seed, seed_policy
 from sva_gym.protocols import check_policy
-from sva_gym.sim.rollout import as_candidates
+from sva_gym.sim.rollout import SuccessFn, as_candidates, run_episode
 from sva_gym.value.check import safe_choice
 
-__all__ = ["FREQUENCIES", "SELECTIONS", "BestOfNPolicy", "CandidateScores", "empirical_log_frequency",
-           "kde_log_frequency", "log_frequency"]
+__all__ = ["FREQUENCIES", "SELECTIONS", "VALIDATION_MARGINS", "BestOfNPolicy", "CandidateScores",
+           "Validation", "empirical_log_frequency", "kde_log_frequency", "log_frequency"]
 
 FREQUENCIES = ("auto", "exact", "kde")
 SELECTIONS = ("safe", "score")
 DEFAULT_MARGIN = 1.0  # the safe rule's margin for a scorer without a check of its own
+VALIDATION_MARGINS = (0.0, 1.0, 4.0)  # what BestOfNPolicy.validate tries beside the policy alone
+
+
+@dataclass(frozen=True)
+class Validation:
+    """What :meth:`BestOfNPolicy.validate` measured on validation episodes.
+
+    Attributes:
+        options: per option (``"policy"``, the policy's own sample, and ``"margin=M"``) its
+            mean ``success``, mean ``return`` and ``episodes``.
+        chosen: the option kept (the best mean success, then the best mean return; the more
+            cautious option on ties, the policy's own sample most of all).
+        margin: the margin kept, or ``None`` when the policy's own sample was kept.
+    """
+
+    options: dict[str, dict[str, float]]
+    chosen: str
+    margin: float | None
 
 
 class _Scorer(Protocol):
@@ -198,6 +217,7 @@ class BestOfNPolicy:
         # the policy's own sample is played: the safe rule with a Q-model that failed its check
         self.falls_back = bool(selection == "safe" and fallback and check is not None
                                and check.ok is not True)
+        self.validation: Validation | None = None  # set by validate
         if self.falls_back:
             warnings.warn(f"BestOfNPolicy plays the policy's own sample: the Q-model's check on "
                           f"held-back states found {check.reason} (fallback=False uses the "
@@ -277,6 +297,67 @@ class BestOfNPolicy:
 
     def __call__(self, obs: Any) -> np.ndarray:
         return self.act(obs)
+
+    def validate(self, env: Any, seeds: Any, *, margins: tuple[float, ...] = VALIDATION_MARGINS,
+                 success: str | SuccessFn = "info", max_decisions: int | None = None,
+                 repeats: int = 1, policy_seed: int = 0) -> Validation:
+        """Choose the margin, or the policy's own sample, by playing validation episodes.
+
+        The Q-model's held-back check measures searched returns, which can favour candidates
+        that gain within a rollout and lose the episode (shaped rewards, short rollouts).
+        Where a simulator is at hand, this plays whole episodes instead: the policy alone and
+        the safe rule at each of ``margins``, on the same ``seeds`` and policy streams, and
+        keeps the option with the best mean success (then mean return). When that is the
+        policy alone, ``act`` plays the policy's own sample from then on (``falls_back``).
+        Use seeds that are neither searched nor held out for the final evaluation.
+
+        Args:
+            env: the env to play in (reset with each seed).
+            seeds: validation reset seeds.
+            margins: the safe rule's margins to try.
+            success: how an episode counts as a success (``"info"``, ``"survive"``,
+                ``"terminate"`` or a function of the episode).
+            max_decisions: cut episodes after this many decisions.
+            repeats: policy streams per seed.
+            policy_seed: picks the policy streams (each option plays the same ones).
+        """
+        seeds = [int(x) for x in seeds]
+        if not seeds:
+            raise ValueError("validate needs at least one validation seed")
+        if any(isinstance(m, bool) or not isinstance(m, numbers.Real) or not math.isfinite(m)
+               or m < 0 for m in margins):
+            raise ValueError(f"margins must be finite numbers >= 0, got {margins!r}")
+        saved = (self.selection, self.margin, self.falls_back)
+
+        def play(choose: Any) -> dict[str, float]:
+            outs = []
+            for seed in seeds:
+                for r in range(repeats):
+                    seed_policy(self.policy, derive_seed(policy_seed, seed, r))
+                    self.reset()
+                    ep = run_episode(env, choose, seed=seed, success=success,
+                                     max_decisions=max_decisions)
+                    outs.append((float(ep.success), float(ep.episode_return)))
+            a = np.asarray(outs)
+            return {"success": float(a[:, 0].mean()), "return": float(a[:, 1].mean()),
+                    "episodes": len(outs)}
+
+        options = {"policy": play(lambda obs: self.propose(obs, 1)[0])}
+        try:
+            self.selection, self.falls_back = "safe", False
+            for m in sorted({float(m) for m in margins}, reverse=True):  # cautious first
+                self.margin = m
+                options[f"margin={m:g}"] = play(self.act)
+        finally:
+            self.selection, self.margin, self.falls_back = saved
+        chosen = max(options, key=lambda k: (options[k]["success"], options[k]["return"]))
+        margin = None if chosen == "policy" else float(chosen.split("=")[1])
+        self.validation = Validation(options, chosen, margin)
+        if margin is None:
+            self.falls_back = True
+        else:
+            self.selection, self.margin, self.falls_back = "safe", margin, False
+        return self.validation
 
     def sample(self, obs: Any, n: int) -> np.ndarray:
         """``n`` independent best-of-N choices (``n * N`` proposals, one Q batch; ``n`` policy
