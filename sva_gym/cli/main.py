@@ -330,6 +330,7 @@ def _pipeline_settings(args: argparse.Namespace, **fixed: Any):
         stop_on_success=not args.no_stop_on_success, success=args.success,
         normalize_q=args.normalize_q, backup=args.backup, unvisited_q=args.unvisited_q,
         preset=None if preset is None else f"paper:{preset.benchmark}",
+        selection=args.selection, margin=args.margin,
         **({"paper_benchmark": preset.benchmark} if preset is not None else {}), **fixed,
     )
 
@@ -403,7 +404,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         rule = paper_rule()
     else:
-        rule = {}
+        rule = {"selection": args.selection, "margin": args.margin}
     build = {"base": lambda: BaseArm(policy),
              "sva": lambda: BestOfNArm(policy, q, n=args.n, **lam, **rule),
              "n1": lambda: BestOfNArm(policy, q, n=1, name="n1", **lam, **rule),
@@ -445,9 +446,38 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generalisation(args: argparse.Namespace) -> int:
+    from sva_gym.suites.generalisation import GenSettings, run_generalisation
+
+    if args.preset is not None:
+        raise ValueError("the generalisation suite runs the library's defaults; leave out --preset")
+    over: dict[str, Any] = {}
+    if args.seeds is not None:
+        over["eval_seeds"] = tuple(args.seeds)
+    if args.max_decisions is not None:
+        raise ValueError("the generalisation suite caps episodes at its own horizon; leave out "
+                         "--max-decisions")
+    args.out = args.out or f"runs/generalisation-{args.split}"
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        print(f"{out} holds cells of an earlier run: finished cells are kept, the rest run",
+              file=sys.stderr)
+    summary = run_generalisation(
+        args.split, args.out, settings=GenSettings(**over), jobs=args.jobs,
+        tasks=args.tasks.split(",") if args.tasks else None,
+        policies=args.policies.split(",") if args.policies else None)
+    mean = ", ".join(f"{k} {v:+.3f}" for k, v in summary["mean"].items())
+    print(f"generalisation ({args.split}): {len(summary['cells'])} cells; mean over success "
+          f"cells: {mean or '-'}; below base: {summary['below_base'] or 'none'} -> "
+          f"{Path(args.out) / 'summary.json'}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from sva_gym.suites.metaworld import run_suite
 
+    if args.suite == "generalisation":
+        return _cmd_generalisation(args)
     over = {}
     if args.seeds is not None:
         over["seeds"] = tuple(args.seeds)
@@ -683,6 +713,13 @@ def _parser(preset: Any = None) -> argparse.ArgumentParser:
         sp.add_argument("--n", type=positive_int, default=16, help="act-time candidates N")
         sp.add_argument("--lambda-u", type=non_negative_float, default=0.1)
         sp.add_argument("--lambda-p", type=non_negative_float, default=0.1)
+        sp.add_argument("--selection", choices=("safe", "score"), default="safe",
+                        help="act rule: safe (leave the policy's own sample only where the "
+                             "predicted gain beats the ensemble spread; the default) or score "
+                             "(the paper's argmax)")
+        sp.add_argument("--margin", type=non_negative_float, default=None,
+                        help="the safe rule's margin in units of the ensemble spread (default: "
+                             "the one the Q-model's held-back check chose)")
         sp.add_argument("--lambda-select", choices=("best", "paired"), default="best",
                         help="how the --val-seeds sweep picks: the highest validation success, "
                              "or the least regularised setting unless another beats it with a "
@@ -749,7 +786,12 @@ def _parser(preset: Any = None) -> argparse.ArgumentParser:
     ca.set_defaults(fn=_cmd_calibrate)
 
     b = sub.add_parser("bench", help="run a named benchmark suite (e.g. metaworld)")
-    b.add_argument("suite", help="suite name, e.g. metaworld")
+    b.add_argument("suite", help="suite name: metaworld, metaworld-chunk, metaworld-step, or "
+                                 "generalisation (the defaults on tasks and policies never tuned on)")
+    b.add_argument("--split", choices=("tuning", "held-out"), default="tuning",
+                   help="generalisation only: which cells to run (default tuning)")
+    b.add_argument("--policies", help="generalisation only: comma-separated policy kinds "
+                                      "(noisy-expert, bc-gaussian, bc-diffusion, ppo)")
     b.add_argument("--profile", default="quick", help="quick or full")
     b.add_argument("--out", default=None, help="output dir (default runs/SUITE-PROFILE)")
     b.add_argument("--overwrite", action="store_true",

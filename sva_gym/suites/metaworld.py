@@ -135,6 +135,10 @@ class Settings:
     # the preset applied to the whole pipeline (paper_settings: "paper:BENCHMARK"; None: the
     # library's recipe); with one, every best-of-N arm plays the paper's argmax rule
     preset: str | None = None
+    # the best-of-N arms' act rule (sva_gym.BestOfNPolicy's selection and margin; None: the
+    # margin of the Q-model's held-back check)
+    selection: str = "safe"
+    margin: float | None = None
 
 
 def paper_settings(base: Settings, benchmark: str = "eb-habitat") -> Settings:
@@ -224,7 +228,8 @@ def _best_of_n(policy: Any, scorer: Any, s: Settings, **kwargs: Any) -> BestOfNA
     """A best-of-N arm; under a preset (``s.preset``) it plays the paper's argmax rule."""
     from sva_gym.presets import paper_rule
 
-    return BestOfNArm(policy, scorer, **kwargs, **(paper_rule() if s.preset else {}))
+    rule = paper_rule() if s.preset else {"selection": s.selection, "margin": s.margin}
+    return BestOfNArm(policy, scorer, **kwargs, **rule)
 
 
 def _paper_arm(policy: Any, q: Any, s: Settings) -> BestOfNArm:
