@@ -11,7 +11,8 @@ held-out tasks (reported only once the settings are fixed):
   learning (``bc-gaussian``, ``bc-diffusion``).
 - Gymnasium MuJoCo tasks with a Stable-Baselines3 PPO agent trained briefly (``ppo``).
 
-Per cell the arms are the base policy, SVA (search, fit, safe best-of-N), the
+Per cell the arms are the base policy, SVA (search, fit, safe best-of-N with its margin, or
+the policy alone, chosen on validation seeds by ``BestOfNPolicy.validate``), the
 "without MCTS" ablation (the same simulator budget spent on plain rollouts), and the
 simulator oracle, with paired 95% intervals of SVA minus each, and the Q-model's check on
 held-back searched states (its pairwise ranking accuracy).
@@ -69,7 +70,9 @@ class GenSettings:
     """Everything a cell runs with; the library's defaults wherever a default exists."""
 
     search_seeds: tuple[int, ...] = tuple(range(6))
-    eval_seeds: tuple[int, ...] = tuple(range(1000, 1020))
+    # BestOfNPolicy.validate picks the margin (or the policy alone) on these, for SVA and no-MCTS
+    val_seeds: tuple[int, ...] = tuple(range(500, 508))
+    eval_seeds: tuple[int, ...] = tuple(range(1000, 1012))
     horizon: int = 300  # env steps per episode (searched and evaluated alike)
     num_candidates: int = 8
     num_simulations: int = 16
@@ -186,6 +189,13 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
         arms.append(BestOfNArm(policy, q_mc, n=s.n, name="no-mcts"))
     if "oracle" in s.arms:
         arms.append(OracleArm(policy, n=s.oracle_n, depth=s.oracle_depth))
+    validation = {}
+    if s.val_seeds:
+        for arm in arms[1:]:
+            if isinstance(arm, BestOfNArm):
+                v = arm.best.validate(_make_env(task, s.horizon), s.val_seeds, success=success,
+                                      max_decisions=decisions)
+                validation[arm.name] = asdict(v)
     t_fit = time.perf_counter() - t0 - t_search
     res = evaluate_arms(lambda: _make_env(task, s.horizon), policy, arms, s.eval_seeds,
                         success=success, task=task, max_decisions=decisions)
@@ -195,7 +205,7 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
         "search_env_steps": int(search_steps),
         "check": None if q.selection_check is None else q.selection_check.to_json(),
         "no_mcts_check": None if check_nm is None else check_nm.to_json(),
-        "falls_back": bool(arms[1].best.falls_back),
+        "falls_back": bool(arms[1].best.falls_back), "validation": validation,
         "warnings": sorted({str(w.message)[:160] for w in caught}),
         "arms": _arm_table(res),
         "seconds": {"search": round(t_search, 1), "fit": round(t_fit, 1),
