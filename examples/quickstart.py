@@ -38,8 +38,14 @@ searcher.collect(search_seeds, success="survive")
 # 2. Value: distil the search into a Q-value ensemble.
 q_model = sva_gym.QModel(min_visits=2).fit(dataset)  # edges seen once are too noisy
 
-# 3. Act: best-of-N by uncertainty-regularised Q, no simulator needed.
+# 3. Act: best-of-N by uncertainty-regularised Q, no simulator needed at deployment. While
+# the simulator is at hand, validation episodes (seeds neither searched nor held out) pick
+# how far SVA may move away from the policy's own sample, or keep the policy alone.
 sva = sva_gym.BestOfNPolicy(policy, q_model, n=16, lambda_u=0.1, lambda_p=0.1)
+print(f"Q-model check: {q_model.selection_check.reason}")
+choice = sva.validate(make_env(), seeds=range(100, 110), success="survive")
+print(f"validation: {choice.chosen} ({choice.options[choice.chosen]['success']:.2f} success, "
+      f"the policy alone {choice.options['policy']['success']:.2f})")
 
 env = make_env()
 for name, choose in [("base", lambda obs: policy.sample(obs, 1)[0]), ("SVA", sva.act)]:

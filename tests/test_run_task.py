@@ -133,6 +133,10 @@ def test_run_task_paired_lambda_choice_end_to_end(tmp_path):
                           "tasks": [out]}, tmp_path)
     assert "minus the least regularised, paired 95% CI" in text and "(reference)" in text
     assert "Chosen by `lambda_select='paired'`" in text
+    # the sva arm's margin (or the policy alone) was then chosen on the same validation seeds
+    v = out["validation"]["sva"]
+    assert list(v["options"]) == ["policy", "margin=4", "margin=1", "margin=0"]
+    assert all(o["episodes"] == 3 for o in v["options"].values()) and v["chosen"] in v["options"]
     with pytest.raises(ValueError, match="at least one value in lambda_u_grid and in lambda_p_grid"):
         run_task(CorridorEnv, RandomDiscrete(2), replace(s, lambda_u_grid=()))
 

@@ -139,6 +139,9 @@ class Settings:
     # margin of the Q-model's held-back check)
     selection: str = "safe"
     margin: float | None = None
+    # with val_seeds: BestOfNPolicy.validate picks the sva and no-mcts arms' margin, or the
+    # policy alone, on them (after the lambda sweep)
+    validate: bool = True
 
 
 def paper_settings(base: Settings, benchmark: str = "eb-habitat") -> Settings:
@@ -439,7 +442,18 @@ def run_task(make_env: Callable[[], gym.Env], policy: Any, s: Settings, *, task:
     out["episodes"] = []
     if s.arms:
         t0 = time.perf_counter()
-        res = evaluate_arms(env, policy, [builders[a]() for a in s.arms], held,
+        built = [builders[a]() for a in s.arms]
+        if s.val_seeds and s.validate and not s.preset:
+            out["validation"] = {}
+            for arm in built:  # SVA and no-MCTS: the margin, or the policy alone, on val seeds
+                if arm.name in ("sva", "no-mcts"):
+                    v = arm.best.validate(env, s.val_seeds, success=s.success,
+                                          max_decisions=s.max_decisions, repeats=s.val_repeats,
+                                          policy_seed=1)
+                    out["validation"][arm.name] = {"chosen": v.chosen, "options": v.options}
+            stage("validation", t0)
+            t0 = time.perf_counter()
+        res = evaluate_arms(env, policy, built, held,
                             success=s.success, task=task, max_decisions=s.max_decisions,
                             stop_on_success=s.stop_on_success, policy_seed=2,
                             repeats=s.eval_repeats)
