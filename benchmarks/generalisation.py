@@ -1,0 +1,69 @@
+"""The generalisation suite as a results record: the library's defaults on held-out cells.
+
+    python benchmarks/generalisation.py --split held-out --jobs 2 --out runs/gen-held-out \
+        --json benchmarks/results/generalisation.json [--policies noisy-expert,ppo] [--tasks ...]
+
+Runs (or resumes: finished cells are kept) ``sva bench generalisation`` into ``--out``, then
+writes the record: per split, one row per cell (base, SVA, no-MCTS and oracle success and
+return, SVA minus each with its paired 95% interval, the Q-model's ranking accuracy on
+held-back searched states, and what validation kept), and the mean over the success cells.
+A record that holds another split keeps it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _record  # noqa: E402
+
+from sva_gym.suites.generalisation import GenSettings, run_generalisation  # noqa: E402
+
+
+def main(argv: list[str]) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--split", choices=("tuning", "held-out"), default="held-out")
+    p.add_argument("--out", required=True, help="the suite's output folder (resumed if present)")
+    p.add_argument("--json", help="write (or update) the results record here")
+    p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--tasks", help="comma-separated subset of tasks")
+    p.add_argument("--policies", help="comma-separated subset of policy kinds")
+    args = p.parse_args(argv)
+    date = _record.utc_now()
+    settings = GenSettings()
+    summary = run_generalisation(
+        args.split, args.out, settings=settings, jobs=args.jobs,
+        tasks=args.tasks.split(",") if args.tasks else None,
+        policies=args.policies.split(",") if args.policies else None)
+    cells = []
+    for row in summary["cells"]:
+        cell = json.loads((Path(args.out) / f"{row['task']}__{row['policy']}.json").read_text())
+        v = cell.get("validation", {})
+        row = {**row, "kept": v.get("sva", {}).get("chosen"),
+               "no_mcts_kept": v.get("no-mcts", {}).get("chosen")}
+        cells.append(row)
+    for r in cells:
+        print(f"{r['task']:<26} {r['policy']:<13} base {r['base_success']:.2f} sva "
+              f"{r['sva_success']:.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}] return "
+              f"{r['base_return']:.1f} -> {r['sva_return']:.1f}  kept {r['kept']}")
+    print("mean over success cells:", summary["mean"], "below base:", summary["below_base"])
+    if args.json:
+        path = Path(args.json)
+        old = json.loads(path.read_text()) if path.exists() else {}
+        tables = dict(old.get("tables", {}))
+        tables[args.split] = {"command": _record.command(__file__, argv), "date": date,
+                              "commit": _record.record("x", __file__, argv, date, {})["commit"],
+                              "cells": cells, "mean": summary["mean"],
+                              "below_base": summary["below_base"]}
+        rec = _record.record("generalisation", __file__, argv, date, tables,
+                             settings={k: (list(v) if isinstance(v, tuple) else v)
+                                       for k, v in settings.__dict__.items()})
+        _record.write(path, rec)
+        print(f"record -> {path}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
