@@ -15,6 +15,7 @@ nav:
       - Value: value.md
       - Transformer Q-model: transformer.md
       - Act: act.md
+  - "Pixels: camera observations": pixels.md
   - Bring your own env: envs.md
   - Bring your own policy: policies.md
   - Command line: cli.md

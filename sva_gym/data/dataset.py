@@ -19,6 +19,13 @@ the manifest and in each shard's schema metadata), ``target`` (double), ``visits
 executed actions, flattened), ``history_len`` (int32), ``meta`` (JSON string),
 ``tail_discount`` and ``tail_obs`` (``list<double>``, null where the search recorded no
 rollout ends; shards without these columns read as null).
+
+A dataset of dict observations (``{"image": uint8 [H, W, C], "state": [D], ...}``, see
+:mod:`sva_gym.data.obs`) has one column per entry instead of ``obs``: ``obs.image``
+(``binary``, one PNG per row), ``obs.state`` (``list<double>``), ``obs.<name>`` (``string``
+for a string entry); the manifest (format version 2) lists the entries under
+``info.obs_keys``. Images are decoded only when a sample's ``obs["image"]`` is read.
+Datasets of flat observations are written exactly as before (version 1).
 Files starting with ``_`` or ``.`` are ignored by Parquet readers, so
 ``pandas.read_parquet("data/")`` or ``datasets.load_dataset("parquet",
 data_files="data/*.parquet")`` open it without sva-gym.
@@ -33,18 +40,22 @@ from __future__ import annotations
 import json
 import os
 import re
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, overload
 
 import numpy as np
 
+from sva_gym.data.obs import LazyObs, ObsKey, decode_png, encode_png, obs_keys
 from sva_gym.errors import DatasetError
 
 __all__ = ["FORMAT_VERSION", "DatasetInfo", "DatasetWriter", "Sample", "ValueDataset"]
 
 FORMAT_VERSION = 1
+# dict observations (``info.obs_keys``) are written as version 2; flat ones stay version 1
+DICT_FORMAT_VERSION = 2
+READ_VERSIONS = (FORMAT_VERSION, DICT_FORMAT_VERSION)
 FORMAT_NAME = "sva-gym/value-dataset"
 MANIFEST = "_sva_dataset.json"
 _PART = re.compile(r"^part-(\d+)\.parquet$")
@@ -55,7 +66,8 @@ class Sample:
     """One visited search edge: a state, a candidate action and its MCTS return.
 
     Attributes:
-        obs: the observation at the edge's node, ``[*obs_shape]``.
+        obs: the observation at the edge's node, ``[*obs_shape]``, or a dict observation
+            (a mapping of ``str`` to arrays, uint8 ``[H, W, C]`` images or a string).
         action: the candidate, ``[*action_shape]`` (a chunk is ``[H, *env_action_shape]``).
         target: the edge's MCTS Q-value (discounted return), in reward units.
         visits: n(s, a) when the sample was taken.
@@ -92,8 +104,9 @@ class Sample:
     tail_obs: np.ndarray | None = None
 
     def __repr__(self) -> str:
+        obs = (sorted(self.obs) if isinstance(self.obs, Mapping) else np.shape(self.obs))
         return (
-            f"Sample(obs={np.shape(self.obs)}, action={np.shape(self.action)}, "
+            f"Sample(obs={obs}, action={np.shape(self.action)}, "
             f"target={self.target:.4g}, visits={self.visits}, depth={self.depth}, "
             f"episode={self.episode}, step={self.step}, task={self.task!r})"
         )
@@ -104,23 +117,63 @@ class DatasetInfo:
     """Shapes shared by every sample of a dataset.
 
     ``discrete_n`` is the number of discrete actions when actions are indices
-    (the Q-model one-hot encodes them), else ``None``.
+    (the Q-model one-hot encodes them), else ``None``. ``obs_keys`` describes the entries
+    of dict observations (``obs_shape`` is then ``()``), ``None`` for array observations.
     """
 
     obs_shape: tuple[int, ...]
     action_shape: tuple[int, ...]
     discrete_n: int | None = None
+    obs_keys: tuple[ObsKey, ...] | None = None
+
+    @classmethod
+    def of(cls, obs: Any, action_shape: tuple[int, ...], discrete_n: int | None = None) -> DatasetInfo:
+        """The info of samples whose observations look like ``obs`` (an array or a dict)."""
+        if isinstance(obs, Mapping):
+            return cls((), tuple(action_shape), discrete_n, obs_keys(obs))
+        return cls(tuple(np.shape(obs)), tuple(action_shape), discrete_n)
+
+    @property
+    def is_dict(self) -> bool:
+        """True when the observations are dicts (``obs_keys`` is set)."""
+        return self.obs_keys is not None
+
+    def key(self, name: str) -> ObsKey:
+        """The layout of dict-observation entry ``name``."""
+        for k in self.obs_keys or ():
+            if k.name == name:
+                return k
+        have = [k.name for k in self.obs_keys] if self.obs_keys else "none (array observations)"
+        raise KeyError(f"no observation entry {name!r}; the dataset's entries: {have}")
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        d = {
             "obs_shape": list(self.obs_shape),
             "action_shape": list(self.action_shape),
             "discrete_n": self.discrete_n,
         }
+        if self.obs_keys is not None:
+            d["obs_keys"] = [k.to_json() for k in self.obs_keys]
+        return d
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> DatasetInfo:
-        return cls(tuple(d["obs_shape"]), tuple(d["action_shape"]), d.get("discrete_n"))
+        keys = d.get("obs_keys")
+        return cls(tuple(d["obs_shape"]), tuple(d["action_shape"]), d.get("discrete_n"),
+                   None if keys is None else tuple(ObsKey.from_json(k) for k in keys))
+
+
+def _keys_error(expected: tuple[ObsKey, ...] | None, actual: tuple[ObsKey, ...] | None,
+                i: int) -> DatasetError:
+    def say(keys):
+        if keys is None:
+            return "an array observation"
+        return "{" + ", ".join(f"{k.name}: {k.dtype}{list(k.shape)}" for k in keys) + "}"
+
+    return DatasetError(
+        f"sample {i}: observation {say(actual)} does not match the dataset's {say(expected)}; "
+        "keep one observation layout per dataset (use separate datasets per env or camera)"
+    )
 
 
 def _shape_error(what: str, expected: tuple, actual: tuple, i: int | str) -> DatasetError:
@@ -200,14 +253,29 @@ class ValueDataset(Sequence[Sample]):
                     f"sample {i} has a non-finite target {s.target!r}; the search must not "
                     "write NaN/inf returns (check the env's rewards)"
                 )
-            obs_shape, act_shape = tuple(np.shape(s.obs)), tuple(np.shape(s.action))
-            if info is None:
-                info = DatasetInfo(obs_shape, act_shape)
-            elif obs_shape != info.obs_shape:
-                raise _shape_error("observation", info.obs_shape, obs_shape, i)
-            elif act_shape != info.action_shape:
+            act_shape = tuple(np.shape(s.action))
+            if isinstance(s.obs, Mapping):
+                keys = obs_keys(s.obs)
+                if info is None:
+                    info = DatasetInfo((), act_shape, None, keys)
+                elif keys != info.obs_keys:
+                    raise _keys_error(info.obs_keys, keys, i)
+                obs_shape = ()
+            else:
+                obs_shape = tuple(np.shape(s.obs))
+                if info is None:
+                    info = DatasetInfo(obs_shape, act_shape)
+                elif info.obs_keys is not None:
+                    raise _keys_error(info.obs_keys, None, i)
+                elif obs_shape != info.obs_shape:
+                    raise _shape_error("observation", info.obs_shape, obs_shape, i)
+            if act_shape != info.action_shape:
                 raise _shape_error("action", info.action_shape, act_shape, i)
             if s.tail_discount is not None or s.tail_obs is not None:
+                if info.obs_keys is not None:
+                    raise DatasetError(f"sample {i}: rollout ends (tail_obs) are recorded for "
+                                       "array observations only; search dict observations "
+                                       "with record_tails=False")
                 _check_tails(s, i, obs_shape)
         self.info = info
         self._samples.extend(new)
@@ -252,10 +320,57 @@ class ValueDataset(Sequence[Sample]):
         return self[mask], self[~mask]
 
     # -- arrays -----------------------------------------------------------------
-    def obs_array(self) -> np.ndarray:
-        """``[N, *obs_shape]`` observations as float64."""
+    def obs_array(self, key: str | None = None) -> np.ndarray:
+        """``[N, *obs_shape]`` observations as float64; of dict observations, ``key`` picks the
+        entry (``[N, *entry_shape]``, in the entry's own dtype: uint8 for images)."""
         self._require_samples()
+        if self.info is not None and self.info.obs_keys is not None:
+            if key is None:
+                names = [k.name for k in self.info.obs_keys]
+                raise DatasetError(
+                    f"this dataset's observations are dicts with entries {names}; pass "
+                    "obs_array(key) for one of them, use ds.select_obs('state') for a dataset "
+                    "of one vector entry (for QModel), or fit sva_gym.ImageQModel on images"
+                )
+            k = self.info.key(key)
+            if k.encoding == "str":
+                return np.array([s.obs[key] for s in self._samples], object)
+            return np.stack([np.asarray(s.obs[key], k.dtype) for s in self._samples])
+        if key is not None:
+            raise DatasetError(f"obs_array({key!r}): this dataset's observations are arrays, not dicts")
         return np.stack([np.asarray(s.obs, np.float64) for s in self._samples])
+
+    def select_obs(self, key: str) -> ValueDataset:
+        """A new dataset whose observations are entry ``key`` of these dict observations (e.g.
+        the proprio ``"state"``, for a :class:`~sva_gym.QModel`); other fields shared."""
+        if self.info is None or self.info.obs_keys is None:
+            raise DatasetError("select_obs needs a dataset of dict observations")
+        k = self.info.key(key)
+        if k.encoding == "str":
+            raise DatasetError(f"entry {key!r} is a string; select a numeric entry")
+        out = ValueDataset(info=DatasetInfo(k.shape, self.info.action_shape, self.info.discrete_n))
+        out._samples = [replace(s, obs=np.asarray(s.obs[key], np.float64)) for s in self._samples]
+        return out
+
+    def bytes_per_sample(self) -> float:
+        """Mean bytes one sample's observation, action and history take as stored: PNG bytes
+        for images, 8 per number otherwise (the Parquet file may be smaller still: its
+        compression also shares an image between the candidates of one state)."""
+        self._require_samples()
+        total, seen = 0, {}
+        for s in self._samples:
+            total += 8 * (np.size(s.action) + (0 if s.history is None else np.size(s.history)))
+            if isinstance(s.obs, Mapping):
+                for k in self.info.obs_keys:
+                    if k.encoding == "png":
+                        total += len(_png_of(s.obs, k.name, seen))
+                    elif k.encoding == "str":
+                        total += len(str(s.obs[k.name]).encode())
+                    else:
+                        total += 8 * int(np.prod(k.shape, dtype=np.int64))
+            else:
+                total += 8 * np.size(s.obs)
+        return total / len(self._samples)
 
     def action_array(self) -> np.ndarray:
         """``[N, *action_shape]`` candidate actions as float64."""
@@ -358,10 +473,10 @@ def _read_manifest(root: Path) -> DatasetInfo:
         raise DatasetError(f"{manifest} is damaged (a JSON {type(meta).__name__}, not an object)")
     if meta.get("format") != FORMAT_NAME:
         raise DatasetError(f"{manifest}: format {meta.get('format')!r}, expected {FORMAT_NAME!r}")
-    if meta.get("version") != FORMAT_VERSION:
+    if meta.get("version") not in READ_VERSIONS:
         raise DatasetError(
             f"{manifest}: format version {meta.get('version')}, this sva-gym reads version "
-            f"{FORMAT_VERSION}; upgrade sva-gym or re-collect the data"
+            f"{', '.join(map(str, READ_VERSIONS))}; upgrade sva-gym or re-collect the data"
         )
     return DatasetInfo.from_json(meta["info"])
 
@@ -418,7 +533,7 @@ class DatasetWriter:
                     "write them to another directory"
                 )
         else:
-            body = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "info": info.to_json()}
+            body = {"format": FORMAT_NAME, "version": _version(info), "info": info.to_json()}
             text = json.dumps(body, indent=2) + "\n"
             _atomic_write_bytes(self.root / MANIFEST, lambda p: Path(p).write_text(text))
 
@@ -473,8 +588,20 @@ def _table_from_samples(samples: Sequence[Sample], info: DatasetInfo):
         return np.asarray(x, np.float64).ravel().tolist()
 
     hist = [s.history if s.history is not None else np.zeros((0, *info.action_shape)) for s in samples]
+    if info.obs_keys is None:
+        obs_cols = {"obs": pa.array([flat(s.obs) for s in samples], pa.list_(pa.float64()))}
+    else:
+        obs_cols, seen = {}, {}
+        for k in info.obs_keys:
+            col = f"obs.{k.name}"
+            if k.encoding == "png":
+                obs_cols[col] = pa.array([_png_of(s.obs, k.name, seen) for s in samples], pa.binary())
+            elif k.encoding == "str":
+                obs_cols[col] = pa.array([s.obs[k.name] for s in samples], pa.string())
+            else:
+                obs_cols[col] = pa.array([flat(s.obs[k.name]) for s in samples], pa.list_(pa.float64()))
     cols = {
-        "obs": pa.array([flat(s.obs) for s in samples], pa.list_(pa.float64())),
+        **obs_cols,
         "action": pa.array([flat(s.action) for s in samples], pa.list_(pa.float64())),
         "target": pa.array([float(s.target) for s in samples], pa.float64()),
         "visits": pa.array([int(s.visits) for s in samples], pa.int32()),
@@ -494,12 +621,68 @@ def _table_from_samples(samples: Sequence[Sample], info: DatasetInfo):
         "tail_obs": pa.array([None if s.tail_discount is None else flat(s.tail_obs)
                               for s in samples], pa.list_(pa.float64())),
     }
-    meta = {b"sva_gym": json.dumps({"version": FORMAT_VERSION, **info.to_json()}).encode()}
+    meta = {b"sva_gym": json.dumps({"version": _version(info), **info.to_json()}).encode()}
     return pa.table(cols).replace_schema_metadata(meta)
+
+
+def _version(info: DatasetInfo) -> int:
+    return FORMAT_VERSION if info.obs_keys is None else DICT_FORMAT_VERSION
+
+
+def _png_of(obs: Mapping, name: str, seen: dict[int, tuple[Any, bytes]]) -> bytes:
+    """The PNG bytes of image entry ``name`` of ``obs``: the stored ones of a read sample, else
+    encoded once per observation object (the candidates of one state share it)."""
+    if isinstance(obs, LazyObs) and (raw := obs.encoded(name)) is not None:
+        return raw
+    key = id(obs)
+    hit = seen.get(key)
+    if hit is None or hit[0] is not obs:
+        hit = seen[key] = (obs, {})
+    cache = hit[1]
+    if name not in cache:
+        cache[name] = encode_png(np.asarray(obs[name]))
+    return cache[name]
+
+
+def _dict_obs_from_table(d: dict[str, list], info: DatasetInfo, n: int) -> list[LazyObs]:
+    interned: dict[bytes, bytes] = {}
+    cols = {}
+    for k in info.obs_keys:
+        col = d.get(f"obs.{k.name}")
+        if col is None:
+            raise DatasetError(f"a shard has no column 'obs.{k.name}' that the manifest lists")
+        if k.encoding == "png":  # the candidates of one state share one bytes object
+            col = [interned.setdefault(b, b) for b in col]
+        cols[k] = col
+    out = []
+    for i in range(n):
+        values, lazy, shapes, dtypes, encoded = {}, {}, {}, {}, {}
+        for k, col in cols.items():
+            if k.encoding == "png":
+                lazy[k.name] = _decoder(col[i], k.shape)
+                shapes[k.name], dtypes[k.name], encoded[k.name] = k.shape, k.dtype, col[i]
+            elif k.encoding == "str":
+                values[k.name] = col[i]
+            else:
+                values[k.name] = np.array(col[i], np.float64).astype(k.dtype).reshape(k.shape)
+        out.append(LazyObs(values, lazy=lazy, shapes=shapes, dtypes=dtypes, cache=False,
+                           encoded=encoded))
+    return out
+
+
+def _decoder(raw: bytes, shape: tuple[int, ...]) -> Callable[[], np.ndarray]:
+    def decode() -> np.ndarray:
+        img = decode_png(raw)
+        if img.shape != shape:
+            raise DatasetError(f"a stored image has shape {img.shape}, the manifest says {shape}")
+        return img
+
+    return decode
 
 
 def _samples_from_table(table, info: DatasetInfo) -> list[Sample]:
     d = table.to_pydict()
+    dict_obs = _dict_obs_from_table(d, info, table.num_rows) if info.obs_keys is not None else None
     none = [None] * table.num_rows  # shards written before the tail columns existed
     tail_d, tail_o = d.get("tail_discount", none), d.get("tail_obs", none)
     out = []
@@ -512,7 +695,8 @@ def _samples_from_table(table, info: DatasetInfo) -> list[Sample]:
                      "tail_obs": np.array(tail_o[i], np.float64).reshape((len(td), *info.obs_shape))}
         out.append(
             Sample(
-                obs=np.array(d["obs"][i], np.float64).reshape(info.obs_shape),
+                obs=(dict_obs[i] if dict_obs is not None
+                     else np.array(d["obs"][i], np.float64).reshape(info.obs_shape)),
                 action=np.array(d["action"][i], np.float64).reshape(info.action_shape),
                 target=d["target"][i],
                 visits=d["visits"][i],

@@ -12,12 +12,14 @@ tracks its error.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from sva_gym.data.dataset import ValueDataset
+from sva_gym.data.obs import obs_fingerprint
 
 __all__ = ["CentredQ", "advantage_targets", "calibration_table", "pairwise_accuracy", "state_groups"]
 
@@ -26,8 +28,7 @@ def state_groups(dataset: ValueDataset) -> list[list[int]]:
     """Sample indices grouped by state: same task, episode, step, depth and observation."""
     groups: dict[tuple, list[int]] = {}
     for i, smp in enumerate(dataset):
-        key = (smp.task, smp.episode, smp.step, smp.depth,
-               np.asarray(smp.obs, np.float64).tobytes())
+        key = (smp.task, smp.episode, smp.step, smp.depth, obs_fingerprint(smp.obs))
         groups.setdefault(key, []).append(i)
     return list(groups.values())
 
@@ -125,7 +126,8 @@ def pairwise_accuracy(scorer: Any, dataset: ValueDataset) -> tuple[float, int]:
     for idx in state_groups(dataset):
         if len(idx) < 2:
             continue
-        obs = np.asarray(dataset[idx[0]].obs)
+        obs = dataset[idx[0]].obs
+        obs = obs if isinstance(obs, Mapping) else np.asarray(obs)
         cands = np.stack([np.asarray(dataset[i].action) for i in idx])
         pred = np.asarray(scorer.predict(obs, cands)[0], np.float64)
         t = targets[idx]

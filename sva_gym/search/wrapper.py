@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -349,8 +349,8 @@ class SearchWrapper(gym.Wrapper):
         samples = self._samples(tree, before)
         if self.dataset is not None and samples:
             if self.dataset.info is None:
-                obs_shape = tuple(np.shape(self._obs))
-                self.dataset.info = DatasetInfo(obs_shape, tuple(samples[0].action.shape), self.discrete_n)
+                self.dataset.info = DatasetInfo.of(self._obs, tuple(samples[0].action.shape),
+                                                   self.discrete_n)
             self.dataset.extend(samples)
         self._tree = tree
         result = SearchResult(
@@ -437,8 +437,8 @@ class SearchWrapper(gym.Wrapper):
             if node in failed_at:
                 meta["failures"] = failed_at[node]
             out.append(
-                Sample(
-                    obs=np.asarray(observations[node]),
+                Sample(  # a dict observation is kept as it is (a LazyObs renders on first read)
+                    obs=_sample_obs(observations[node]),
                     action=cand,
                     target=q[node][a],
                     visits=visits[node][a],
@@ -470,6 +470,10 @@ class SearchWrapper(gym.Wrapper):
         """Run one searched episode per seed; see :func:`collect`."""
         return collect(self, seeds, max_decisions=max_decisions, success=success, out=out,
                        progress=progress)
+
+
+def _sample_obs(obs: Any) -> Any:
+    return obs if isinstance(obs, Mapping) else np.asarray(obs)
 
 
 def search_episode(wrapper: SearchWrapper, ep: Episode, max_decisions: int | None = None,
