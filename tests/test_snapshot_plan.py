@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 import sva_gym
-from sva_gym.sim.snapshots import AttributeSnapshot, _layers, capture_attributes, restore_attributes
+from sva_gym.sim.attributes import StackPlan
+from sva_gym.sim.snapshots import (
+    AttributeSnapshot,
+    _layers,
+    capture_attributes,
+    restore_attributes,
+    rng_state_dict,
+)
 
 
 class Mode(enum.IntEnum):
@@ -195,7 +202,7 @@ def test_classic_envs_restore_bit_exactly_through_the_plans(env_id):
     report = sva_gym.check_restore(env, warmup=20, horizon=30)
     assert report.ok, str(report)
     snap = sva_gym.snapshot(env)
-    assert snap.state._plan is not None and all(w._plan is not None for w in snap.wrappers)
+    assert snap.state._plan is not None and type(snap.wrappers[0]) is StackPlan
 
 
 def test_the_restored_stack_equals_a_deep_copy_taken_at_the_snapshot():
@@ -231,8 +238,82 @@ def test_a_snapshot_is_the_frozen_dataclass_with_every_field_set():
     env.reset(seed=0)
     snap = sva_gym.snapshot(env)
     assert set(vars(snap)) == {f.name for f in dataclasses.fields(sva_gym.Snapshot)}
-    assert (snap.adapter, snap.depth, len(snap.wrappers)) == ("classic", 3, 3)
-    assert snap.rng_state == env.unwrapped.np_random.bit_generator.state
+    assert (snap.adapter, snap.depth) == ("classic", 3)
+    assert rng_state_dict(snap) == env.unwrapped.np_random.bit_generator.state
     with pytest.raises(dataclasses.FrozenInstanceError):
         snap.depth = 0
     assert repr(snap) == "Snapshot(adapter='classic', depth=3, wrappers=3)"
+
+
+class Remember(gym.Wrapper):
+    """A wrapper whose state changes type: None until the first step, then an array."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.last = None
+        self.count = 0
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.last, self.count = np.asarray(out[0]).copy(), self.count + 1
+        return out
+
+
+def test_the_stack_plan_follows_a_wrapper_value_that_changes_type():
+    env = Remember(gym.make("CartPole-v1"))
+    env.reset(seed=0)
+    before = sva_gym.snapshot(env)  # last is None
+    env.step(0)
+    after = sva_gym.snapshot(env)  # last is an array: a new plan, the array copied
+    assert type(before.wrappers[0]) is StackPlan and after.wrappers[0] is not before.wrappers[0]
+    kept = env.last.copy()
+    env.step(1)
+    env.last[:] = 99.0
+    sva_gym.restore(env, after)
+    np.testing.assert_array_equal(env.last, kept)
+    assert env.count == 1
+    sva_gym.restore(env, before)
+    assert env.last is None and env.count == 0
+
+
+def test_a_snapshot_restores_into_another_env_built_the_same_way():
+    a, b = gym.make("CartPole-v1"), gym.make("CartPole-v1")
+    a.reset(seed=0)
+    b.reset(seed=5)
+    for _ in range(4):
+        a.step(1)
+    snap = sva_gym.snapshot(a)
+    want = [a.step(0)[:4] for _ in range(3)]
+    sva_gym.restore(b, snap)
+    assert b._elapsed_steps == 4
+    got = [b.step(0)[:4] for _ in range(3)]
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_array_equal(w[0], g[0])
+        assert w[1:] == g[1:]
+    assert a._elapsed_steps == 7  # the snapshot's own env was not written
+
+
+def test_episode_statistics_queues_come_back_after_an_episode_ends():
+    env = gym.wrappers.RecordEpisodeStatistics(gym.make("CartPole-v1"), buffer_length=5)
+    env.reset(seed=0)
+    for _ in range(300):  # fill the queues past their length
+        if any(env.step(0)[2:4]):
+            env.reset()
+    snap = sva_gym.snapshot(env)
+    queues = [list(env.return_queue), list(env.length_queue), env.episode_count]
+    while not any(env.step(0)[2:4]):
+        pass
+    env.reset()
+    assert env.episode_count == queues[2] + 1
+    sva_gym.restore(env, snap)
+    assert [list(env.return_queue), list(env.length_queue), env.episode_count] == queues
+    assert env.return_queue.maxlen == 5
+
+
+def test_an_older_plan_restores_over_a_value_that_became_an_array():
+    t = Thing()
+    saved = AttributeSnapshot.take(t)  # none is None: shared
+    t.none = np.ones(3)
+    AttributeSnapshot.take(t)  # a new plan for the new layout
+    saved.put(t)
+    assert t.none is None

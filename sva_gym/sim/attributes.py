@@ -11,6 +11,7 @@ above the base env, and adapters use it for the base env's own attributes.
 from __future__ import annotations
 
 import collections
+import itertools
 import operator
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AttributeSnapshot", "capture_attributes", "restore_attributes"]
+__all__ = ["AttributeSnapshot", "StackPlan", "capture_attributes", "restore_attributes"]
 
 
 _SCALARS = (type(None), bool, int, float, complex, str, bytes, np.generic)
@@ -53,6 +54,10 @@ def _copy_plain(value: Any, depth: int = 0) -> Any:
         return value.copy() if value.dtype != object else _NOT_PLAIN
     if depth > 4:
         return _NOT_PLAIN
+    if kind in (tuple, list, set, frozenset, collections.deque) and all(map(_IMMUTABLE.__contains__, map(type, value))):
+        # flat (numbers, strings): a shallow copy is a deep one, in one C call; an immutable
+        # container of immutable values is its own copy
+        return value if kind is tuple or kind is frozenset else value.copy()
     if kind in (tuple, list, set, frozenset):  # exact types: namedtuples and subclasses are objects
         items = []
         for v in value:  # stop at the first object: a list of 50 namedtuples costs one check
@@ -156,7 +161,7 @@ _ARRAY, _CONTAINER = 0, 1
 
 def _copy_array(value: np.ndarray) -> Any:
     """``_copy_plain`` of an array: a copy, or ``_NOT_PLAIN`` for an object array."""
-    return value.copy() if value.dtype != object else _NOT_PLAIN
+    return _NOT_PLAIN if value.dtype.hasobject else value.copy()
 
 
 def _copy_dict(value: dict) -> Any:
@@ -165,6 +170,17 @@ def _copy_dict(value: dict) -> Any:
         if type(k) not in _IMMUTABLE or type(v) not in _IMMUTABLE:
             return _copy_plain(value)
     return value.copy()
+
+
+_FLAT_COPIES = {list: list.copy, collections.deque: collections.deque.copy, set: set.copy}
+
+
+def _copy_sequence(value: Any) -> Any:
+    """``_copy_plain`` of a list, deque, set or tuple; one C call when it holds only immutable values."""
+    copy_fn = _FLAT_COPIES.get(type(value))
+    if copy_fn is not None and all(map(_IMMUTABLE.__contains__, map(type, value))):
+        return copy_fn(value)
+    return _copy_plain(value)
 
 
 def _writes_through_dict(cls: type, names: Iterable[str]) -> bool:
@@ -201,9 +217,15 @@ class _AttributePlan:
     copied (a container of objects, like an object array, is not captured), other
     objects are skipped. Restoring writes into ``vars(obj)`` directly, which
     ``_writes_through_dict`` has shown to be the same as ``setattr``.
+
+    A capture is ``(shared, copies)``: the immutable values as one tuple, and a copy
+    of each array and container. A restore writes the immutable values back only
+    when one of them differs, in value or type, from the object's current ones
+    (two C calls decide it); arrays of unchanged shape and dtype are written in place.
     """
 
-    __slots__ = ("keys", "nkeys", "get", "get_excluded", "types", "share", "share_keys", "share_get", "mutable")
+    __slots__ = ("keys", "nkeys", "get", "get_excluded", "types", "share", "share_keys", "share_get",
+                 "share_now", "share_types", "mutable")
 
     def __init__(self, d: Mapping[str, Any], exclude: frozenset[str]):
         keys = tuple(k for k in d if k not in exclude)
@@ -227,17 +249,21 @@ class _AttributePlan:
                 mutable.append((i, k, _ARRAY, _copy_array))
             elif kind is dict:
                 mutable.append((i, k, _CONTAINER, _copy_dict))
-            elif kind in (tuple, list, set, frozenset, collections.deque) or isinstance(v, np.random.Generator):
+            elif kind in (tuple, list, set, frozenset, collections.deque):
+                mutable.append((i, k, _CONTAINER, _copy_sequence))
+            elif isinstance(v, np.random.Generator):
                 mutable.append((i, k, _CONTAINER, _copy_plain))
             else:
                 _copy_plain(v)  # an object: records its type in _OPAQUE, as capture_attributes would
         self.share = tuple(share)
         self.share_keys = tuple(keys[i] for i in share)
         self.share_get = _getter(self.share)
+        self.share_now = _getter(self.share_keys)  # the current shared values, read from the dict
+        self.share_types = tuple(self.types[i] for i in share)
         self.mutable = tuple(mutable)
 
-    def capture(self, d: Mapping[str, Any]) -> list[Any] | None:
-        """The values of this plan's names (copied where needed), or None if ``d`` has another layout."""
+    def capture(self, d: Mapping[str, Any]) -> tuple[tuple, tuple] | None:
+        """``(shared, copies)`` of this plan's values, or None if ``d`` has another layout."""
         if len(d) != self.nkeys:
             return None
         try:
@@ -248,16 +274,23 @@ class _AttributePlan:
             return None
         if tuple(map(type, values)) != self.types:
             return None
-        out = list(values)
-        for i, _, _, copy_fn in self.mutable:
-            out[i] = copy_fn(out[i])
-        return out
+        if not self.mutable:
+            return self.share_get(values), ()
+        return self.share_get(values), tuple([fn(values[i]) for i, _, _, fn in self.mutable])
 
-    def restore(self, obj: Any, values: list[Any]) -> None:
+    def restore(self, obj: Any, values: tuple[tuple, tuple]) -> None:
         d = vars(obj)
-        d.update(zip(self.share_keys, self.share_get(values), strict=True))
-        for i, k, kind, copy_fn in self.mutable:
-            v = values[i]
+        shared, copies = values
+        if shared:
+            try:
+                now = self.share_now(d)
+            except KeyError:  # an attribute deleted since: written back below
+                now = None
+            # equal values of the same types (`==` alone takes 1 for 1.0 or True) need no write;
+            # the types first: a value that became an array since is not compared with `!=`
+            if now is None or tuple(map(type, now)) != self.share_types or now != shared:
+                d.update(zip(self.share_keys, shared, strict=True))
+        for (_, k, kind, copy_fn), v in zip(self.mutable, copies, strict=True):
             if v is _NOT_PLAIN:  # an object array or a container of objects: not captured
                 continue
             if kind is _ARRAY:
@@ -268,7 +301,10 @@ class _AttributePlan:
                     and cur.dtype == v.dtype
                     and cur.flags.writeable
                 ):
-                    np.copyto(cur, v)
+                    if type(cur) is np.ndarray:
+                        cur[...] = v  # np.copyto's effect for one shape and dtype, without its overhead
+                    else:
+                        np.copyto(cur, v)
                 else:
                     d[k] = v.copy()
             elif isinstance(v, _RngState):
@@ -280,9 +316,11 @@ class _AttributePlan:
             else:
                 d[k] = copy_fn(v)  # the same copy as _copy_plain(v)
 
-    def as_dict(self, values: list[Any]) -> dict[str, Any]:
-        keep = set(self.share) | {i for i, *_ in self.mutable}
-        return {k: values[i] for i, k in enumerate(self.keys) if i in keep and values[i] is not _NOT_PLAIN}
+    def as_dict(self, values: tuple[tuple, tuple]) -> dict[str, Any]:
+        shared, copies = values
+        out = dict(zip(self.share_keys, shared, strict=True))
+        out.update((k, v) for (_, k, _, _), v in zip(self.mutable, copies, strict=True) if v is not _NOT_PLAIN)
+        return {k: out[k] for k in self.keys if k in out}  # in attribute order, as capture_attributes
 
 
 ATTRIBUTE_PLANS: dict[tuple[type, frozenset[str]], _AttributePlan | None] = {}
@@ -347,3 +385,145 @@ class AttributeSnapshot:
 
     def __repr__(self) -> str:
         return f"AttributeSnapshot({sorted(self.as_dict())})"
+
+
+# ---------------------------------------------------------------- a wrapper stack, planned once
+
+_call = operator.call
+_flat = itertools.chain.from_iterable
+_env_of = operator.itemgetter("env")
+
+
+def _all_getter(keys: tuple[str, ...]) -> Callable[[Any], tuple]:
+    """``itemgetter`` over ``keys`` that always returns a tuple (a lone key is looked up twice)."""
+    return operator.itemgetter(*keys) if len(keys) > 1 else operator.itemgetter(*keys, *keys)
+
+
+class StackPlan:
+    """How the plain attributes of every wrapper of a stack above one layer are captured.
+
+    Made once per wrapper stack and attribute layout, and checked on every call with a
+    few C-level passes over all the wrappers together (their attribute counts, their
+    values' types, each wrapper's ``env`` being the next layer): each attribute is then
+    treated as :class:`AttributeSnapshot` treats it, immutable values shared, containers
+    copied, objects and the ``skip`` names left alone. A capture is ``(shared,
+    copies)``; a restore writes the shared values back only when one of them differs.
+    A class with its own ``__setattr__`` or data descriptors keeps the general path.
+    """
+
+    __slots__ = ("head", "depth", "dicts", "nexts", "base", "lens", "getters", "types", "shared",
+                 "share_types", "share_dicts", "share_layers", "share_getters", "share_slices", "mutable",
+                 "general")
+
+    def __init__(self, layers: list[Any], depth: int, skip: frozenset[str]) -> None:
+        """``layers``: the stack, outermost first; its wrappers are ``layers[:depth]``."""
+        self.head, self.depth = vars(layers[0]), depth
+        self.dicts = tuple(vars(w) for w in layers[:depth])
+        self.nexts = tuple(layers[1 : depth + 1])  # never the head itself: the cache must not keep it alive
+        self.base = vars(layers[-1])
+        self.general = any(not _writes_through_dict(type(w), vars(w)) for w in layers[:depth])
+        self.lens = tuple(map(len, self.dicts))
+        # the values read on every call: all but the skipped names (their count is checked)
+        keys = [tuple(k for k in d if k not in skip) or ("env",) for d in self.dicts]
+        self.getters = tuple(_all_getter(k) for k in keys)
+        flat = tuple(_flat(map(_call, self.getters, self.dicts)))
+        self.types = tuple(map(type, flat))
+        shared: list[int] = []  # indices into flat, laid out as the share getters read them
+        mutable, share_dicts, share_layers, share_keys, slices = [], [], [], [], []
+        i = 0
+        for layer, (d, names) in enumerate(zip(self.dicts, keys, strict=True)):
+            mine, where = [], []
+            for j, k in enumerate(names):
+                v, index = flat[i + j], i + j
+                if k in skip:
+                    continue
+                kind = type(v)
+                if kind in _IMMUTABLE or (kind not in _OPAQUE and isinstance(v, _SCALARS)):
+                    mine.append(k)
+                    where.append(index)
+                elif kind in _OPAQUE:
+                    continue
+                elif isinstance(v, np.ndarray):
+                    mutable.append((index, layer, k, _ARRAY, _copy_array))
+                elif kind is dict:
+                    mutable.append((index, layer, k, 1, _copy_dict))
+                elif kind in (tuple, list, set, frozenset, collections.deque):
+                    mutable.append((index, layer, k, 1, _copy_sequence))
+                elif isinstance(v, np.random.Generator):
+                    mutable.append((index, layer, k, 1, _copy_plain))
+                else:
+                    _copy_plain(v)  # an object: records its type in _OPAQUE
+            if mine:
+                width = max(2, len(mine))  # a lone name is read twice (_all_getter)
+                start = len(shared)
+                shared.extend(where if len(where) > 1 else where * 2)
+                share_dicts.append(d)
+                share_layers.append(layer)
+                share_keys.append(tuple(mine))
+                slices.append((tuple(mine), slice(start, start + len(mine))))
+                assert len(shared) == start + width
+            i += max(2, len(names))
+        self.shared = operator.itemgetter(*shared) if shared else None  # 0 or 2+ indices
+        self.share_types = tuple(self.types[i] for i in shared)
+        self.share_dicts, self.share_layers = tuple(share_dicts), tuple(share_layers)
+        self.share_getters = tuple(_all_getter(k) for k in share_keys)
+        self.share_slices = tuple(slices)
+        self.mutable = tuple(mutable)
+
+    def holds(self, head: dict[str, Any]) -> bool:
+        """Whether the env whose ``vars`` is ``head`` still has this stack: the same layers and attribute counts."""
+        if self.head is not head:
+            return False
+        try:
+            return (all(map(operator.is_, map(_env_of, self.dicts), self.nexts))
+                    and tuple(map(len, self.dicts)) == self.lens)
+        except KeyError:
+            return False
+
+    def capture(self) -> tuple[StackPlan, tuple, tuple] | None:
+        """``(self, shared, copies)``, or None if a value changed type (plan again)."""
+        flat = tuple(_flat(map(_call, self.getters, self.dicts)))
+        if tuple(map(type, flat)) != self.types:
+            return None
+        shared = self.shared(flat) if self.shared is not None else ()
+        if not self.mutable:
+            return self, shared, ()
+        return self, shared, tuple([fn(flat[i]) for i, _, _, _, fn in self.mutable])
+
+    def restore(self, saved: tuple[StackPlan, tuple, tuple], dicts: tuple[dict, ...] | None = None) -> None:
+        """Write a :meth:`capture` back: into this plan's stack, or into the wrapper ``vars``
+        ``dicts`` of another stack built the same way."""
+        _, shared, copies = saved
+        if dicts is None:
+            dicts, share_dicts = self.dicts, self.share_dicts
+        else:  # another env built the same way: the same names, in its own layers
+            share_dicts = tuple(dicts[i] for i in self.share_layers)
+        if self.share_getters:
+            try:
+                now = tuple(_flat(map(_call, self.share_getters, share_dicts)))
+            except KeyError:  # an attribute deleted since: written back below
+                now = ()
+            # equal values of the same types (`==` alone takes 1 for 1.0 or True) need no write;
+            # the types first: a value that became an array since is not compared with `!=`
+            if tuple(map(type, now)) != self.share_types or now != shared:
+                for d, (names, part) in zip(share_dicts, self.share_slices, strict=True):
+                    d.update(zip(names, shared[part], strict=True))
+        for (_, layer, k, kind, copy_fn), v in zip(self.mutable, copies, strict=True):
+            if v is _NOT_PLAIN:
+                continue
+            d = dicts[layer]
+            if kind == 0:  # an array: in place when it can be
+                cur = d.get(k)
+                if (isinstance(cur, np.ndarray) and cur.shape == v.shape and cur.dtype == v.dtype
+                        and cur.flags.writeable):
+                    np.copyto(cur, v)
+                else:
+                    d[k] = v.copy()
+            elif isinstance(v, _RngState):
+                cur = d.get(k)
+                if not isinstance(cur, np.random.Generator):
+                    cur = np.random.Generator(v.bit_generator())
+                    d[k] = cur
+                cur.bit_generator.state = v.state
+            else:
+                d[k] = copy_fn(v)

@@ -19,6 +19,7 @@ that differs.
 from __future__ import annotations
 
 import copy
+import ctypes
 import importlib
 import inspect
 import math
@@ -31,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.errors import RestoreMismatchError, SnapshotUnsupportedError
-from sva_gym.sim.attributes import ATTRIBUTE_PLANS, AttributeSnapshot, capture_attributes, restore_attributes
+from sva_gym.sim.attributes import AttributeSnapshot, StackPlan, capture_attributes, restore_attributes
 
 __all__ = [
     "AttributeSnapshot",
@@ -46,6 +47,7 @@ __all__ = [
     "replay_check",
     "restore",
     "restore_attributes",
+    "rng_state_dict",
     "snapshot",
 ]
 
@@ -190,8 +192,14 @@ def find_adapter(env: gym.Env) -> tuple[int, SnapshotAdapter]:
     )
 
 
-# Attributes of wrappers that are configuration or objects, never per-step state.
-_WRAPPER_SKIP = frozenset({"env", "_cached_spec", "spec", "metadata", "render_mode"})
+# Attributes of wrappers that are configuration or objects, never per-step state: the
+# handle to the next layer, and what ``gym.Wrapper`` and ``RecordConstructorArgs`` keep of
+# the constructor (overridden spaces, metadata, spec, the constructor's keyword arguments),
+# which gymnasium's wrappers set when they are built, never in ``step`` or ``reset``.
+_WRAPPER_SKIP = frozenset({
+    "env", "_cached_spec", "spec", "metadata", "render_mode",
+    "_action_space", "_observation_space", "_metadata", "_reward_range", "_saved_kwargs",
+})
 
 
 def _rng_of(env: Any) -> np.random.Generator | None:
@@ -199,21 +207,154 @@ def _rng_of(env: Any) -> np.random.Generator | None:
     return rng if isinstance(rng, np.random.Generator) else None
 
 
+# ---------------------------------------------------------------- the env's RNG, by its bytes
+
+_PCG64_RAW: bool | None = None  # whether the byte layout below round-trips in this process
+_RAW_VIEWS: dict[int, tuple[Any, np.ndarray, np.ndarray]] = {}
+
+
+def _pcg64_views(bg: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Views of a ``PCG64``'s state: its 128-bit state and increment (32 bytes), and the
+    buffered 32-bit half (``has_uint32``, ``uinteger``: 8 bytes after the state pointer)."""
+    addr = bg.ctypes.state_address
+    inner = ctypes.c_void_p.from_address(addr).value
+    return (np.ctypeslib.as_array((ctypes.c_uint8 * 32).from_address(inner)),
+            np.ctypeslib.as_array((ctypes.c_uint8 * 8).from_address(addr + 8)))
+
+
+def _pcg64_raw_works() -> bool:
+    """Check once that the bytes of :func:`_pcg64_views` are the whole ``bit_generator.state``."""
+    try:
+        g = np.random.Generator(np.random.PCG64(20261219))
+        g.random(3)
+        g.integers(0, 1000, size=3, dtype=np.uint32)  # leaves a buffered 32-bit half
+        inner, outer = _pcg64_views(g.bit_generator)
+        saved, want = (bytes(inner), bytes(outer)), g.bit_generator.state
+        first = (g.random(4).tolist(), g.integers(0, 1000, size=5, dtype=np.uint32).tolist())
+        other = np.random.Generator(np.random.PCG64(1))
+        for gen in (g, other):
+            i, o = _pcg64_views(gen.bit_generator)
+            i[:], o[:] = np.frombuffer(saved[0], np.uint8), np.frombuffer(saved[1], np.uint8)
+            again = (gen.random(4).tolist(), gen.integers(0, 1000, size=5, dtype=np.uint32).tolist())
+            if again != first:
+                return False
+            i[:], o[:] = np.frombuffer(saved[0], np.uint8), np.frombuffer(saved[1], np.uint8)
+            if gen.bit_generator.state != want:
+                return False
+        return True
+    except Exception:  # noqa: BLE001 - another NumPy: the state dict is the way
+        return False
+
+
+def _raw_views(bg: Any) -> tuple[Any, np.ndarray, np.ndarray] | None:
+    global _PCG64_RAW
+    entry = _RAW_VIEWS.get(id(bg))
+    if entry is not None and entry[0] is bg:
+        return entry
+    if type(bg) is not np.random.PCG64:
+        return None
+    if _PCG64_RAW is None:
+        _PCG64_RAW = _pcg64_raw_works()
+    if not _PCG64_RAW:
+        return None
+    if len(_RAW_VIEWS) > 256:  # generators come and go (every seeded reset makes one)
+        _RAW_VIEWS.clear()
+    entry = _RAW_VIEWS[id(bg)] = (bg, *_pcg64_views(bg))  # holds bg: the views stay valid
+    return entry
+
+
+def _rng_save(rng: np.random.Generator) -> Any:
+    """The generator's state: 40 raw bytes for a ``PCG64`` (0.5 us), else the state dict."""
+    bg = rng.bit_generator
+    entry = _raw_views(bg)
+    if entry is None:
+        return bg.state
+    return bytes(entry[1]), bytes(entry[2])
+
+
+def _rng_put(rng: np.random.Generator, saved: Any) -> None:
+    bg = rng.bit_generator
+    if type(saved) is dict:
+        bg.state = saved
+        return
+    entry = _raw_views(bg)
+    if entry is None:  # the saved bytes into another kind of generator: through the dict
+        scratch = np.random.PCG64()
+        inner, outer = _pcg64_views(scratch)
+        inner[:], outer[:] = np.frombuffer(saved[0], np.uint8), np.frombuffer(saved[1], np.uint8)
+        bg.state = scratch.state
+        return
+    _, inner, outer = entry
+    if bytes(inner) != saved[0] or bytes(outer) != saved[1]:  # most steps draw nothing
+        inner[:] = np.frombuffer(saved[0], np.uint8)
+        outer[:] = np.frombuffer(saved[1], np.uint8)
+
+
+def rng_state_dict(snap: Snapshot) -> dict[str, Any] | None:
+    """The ``bit_generator.state`` dict a snapshot holds for the env's RNG (for inspection)."""
+    saved = snap.rng_state
+    if saved is None or type(saved) is dict:
+        return saved
+    scratch = np.random.PCG64()
+    inner, outer = _pcg64_views(scratch)
+    inner[:], outer[:] = np.frombuffer(saved[0], np.uint8), np.frombuffer(saved[1], np.uint8)
+    return scratch.state
+
+
+_STACKS: dict[int, StackPlan] = {}
+
+
+# find_adapter's answer per env, kept with the stack plan it was found with: valid while that
+# plan still holds (the same layers down to the covered one) and no adapter was registered since.
+_FOUND: dict[int, tuple[StackPlan, tuple[int, SnapshotAdapter], int]] = {}
+
+
+def _found_adapter(env: gym.Env) -> tuple[int, SnapshotAdapter]:
+    """``find_adapter(env)``, looked up once per wrapper stack."""
+    hit = _FOUND.get(id(env))
+    if hit is not None:
+        plan, found, registered = hit
+        if registered == len(_REGISTRY) and _STACKS.get(id(env)) is plan and plan.holds(vars(env)):
+            return found
+    found = find_adapter(env)
+    if len(_FOUND) > 64:
+        _FOUND.clear()
+    _FOUND[id(env)] = (_stack(env, found[0]), found, len(_REGISTRY))
+    return found
+
+
+def _stack(env: gym.Env, depth: int) -> StackPlan:
+    """The planned capture of ``env``'s wrappers above ``depth`` (made again when the stack changed)."""
+    plan = _STACKS.get(id(env))
+    if plan is None or plan.depth != depth or not plan.holds(vars(env)):
+        if len(_STACKS) > 64:  # envs come and go; keep the cache small
+            _STACKS.clear()
+        plan = _STACKS[id(env)] = StackPlan(_layers(env), depth, _WRAPPER_SKIP)
+    return plan
+
+
 @dataclass(frozen=True, eq=False)
 class Snapshot:
     """Everything needed to put an env and its wrapper stack back as they were.
 
     Treat it as opaque: take it with :func:`snapshot`, give it to :func:`restore`.
+    ``wrappers`` holds the wrapper stack's plain attributes (a planned capture, or one
+    :class:`AttributeSnapshot` per wrapper), ``rng_state`` the env generator's state
+    (raw bytes for a ``PCG64``; :func:`rng_state_dict` gives the state dict).
     """
 
     adapter: str
     depth: int
     state: Any
-    wrappers: tuple[AttributeSnapshot, ...]
-    rng_state: dict[str, Any] | None
+    wrappers: Any
+    rng_state: Any
 
     def __repr__(self) -> str:
-        return f"Snapshot(adapter={self.adapter!r}, depth={self.depth}, wrappers={len(self.wrappers)})"
+        return f"Snapshot(adapter={self.adapter!r}, depth={self.depth}, wrappers={self.depth})"
+
+
+def _general_wrappers(env: gym.Env, depth: int) -> tuple[AttributeSnapshot, ...]:
+    return tuple(AttributeSnapshot.take(w, _WRAPPER_SKIP) for w in _layers(env)[:depth])
 
 
 def snapshot(env: gym.Env, *, adapter: tuple[int, SnapshotAdapter] | None = None) -> Snapshot:
@@ -231,24 +372,26 @@ def snapshot(env: gym.Env, *, adapter: tuple[int, SnapshotAdapter] | None = None
     >>> bool((env.step(1)[0] == first).all())
     True
     """
-    depth, adapter = adapter or find_adapter(env)
-    layers = _layers(env)
-    covered = layers[depth]
-    wrappers = []
-    for w in layers[:depth]:  # AttributeSnapshot.take(w, _WRAPPER_SKIP), its common case inlined
-        plan = ATTRIBUTE_PLANS.get((type(w), _WRAPPER_SKIP))
-        values = plan.capture(w.__dict__) if plan is not None else None
-        wrappers.append(AttributeSnapshot(plan, values) if values is not None
-                        else AttributeSnapshot.take(w, _WRAPPER_SKIP))
-    rng = _rng_of(layers[-1])
+    depth, adapter = adapter or _found_adapter(env)
+    plan = _STACKS.get(id(env))
+    if plan is None or plan.depth != depth or not plan.holds(vars(env)):
+        plan = _stack(env, depth)
+    wrappers = None if plan.general else plan.capture()
+    if wrappers is None:
+        if not plan.general:  # a value changed type: plan the stack again
+            plan = _STACKS[id(env)] = StackPlan(_layers(env), depth, _WRAPPER_SKIP)
+            wrappers = None if plan.general else plan.capture()
+        if wrappers is None:
+            wrappers = _general_wrappers(env, depth)
+    rng = plan.base.get("_np_random")
     # Snapshot(adapter=..., ...) without the frozen __init__'s object.__setattr__ per field: the same object
     snap = object.__new__(Snapshot)
     vars(snap).update(
         adapter=adapter.name,
         depth=depth,
-        state=adapter.get_state(covered),
-        wrappers=tuple(wrappers),
-        rng_state=rng.bit_generator.state if rng is not None else None,
+        state=adapter.get_state(plan.nexts[-1] if depth else env),
+        wrappers=wrappers,
+        rng_state=_rng_save(rng) if isinstance(rng, np.random.Generator) else None,
     )
     return snap
 
@@ -265,20 +408,29 @@ def restore(
     """
     if not isinstance(snap, Snapshot):
         raise TypeError(f"restore expects a sva_gym.Snapshot, got {type(snap).__name__}")
-    depth, adapter = adapter or find_adapter(env)
+    depth, adapter = adapter or _found_adapter(env)
     if adapter.name != snap.adapter or depth != snap.depth:
         raise ValueError(
             f"snapshot was taken with adapter {snap.adapter!r} at depth {snap.depth}, but this "
             f"env resolves to {adapter.name!r} at depth {depth}; restore it into the env it "
             "was taken from"
         )
-    layers = _layers(env)
-    adapter.set_state(layers[depth], snap.state)
-    for layer, saved in zip(layers[:depth], snap.wrappers, strict=True):
-        saved.put(layer)
-    rng = _rng_of(layers[-1])
-    if rng is not None and snap.rng_state is not None:
-        rng.bit_generator.state = snap.rng_state
+    plan = _STACKS.get(id(env))
+    if plan is None or plan.depth != depth or not plan.holds(vars(env)):
+        plan = _stack(env, depth)
+    adapter.set_state(plan.nexts[-1] if depth else env, snap.state)
+    wrappers = snap.wrappers
+    if wrappers and type(wrappers[0]) is StackPlan:
+        saved_plan = wrappers[0]
+        # into the stack it was taken from, or into another env built the same way
+        dicts = None if saved_plan.head is vars(env) else tuple(vars(w) for w in _layers(env)[:depth])
+        saved_plan.restore(wrappers, dicts)
+    else:
+        for layer, saved in zip(_layers(env)[:depth], wrappers, strict=True):
+            saved.put(layer)
+    rng = plan.base.get("_np_random")
+    if snap.rng_state is not None and isinstance(rng, np.random.Generator):
+        _rng_put(rng, snap.rng_state)
 
 
 # ---------------------------------------------------------------- restore checker
