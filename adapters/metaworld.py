@@ -36,15 +36,20 @@ metaworld = require_package("metaworld", extra="metaworld")
 from sva_gym.adapters.mujoco import SKIP as _MUJOCO_SKIP  # noqa: E402
 from sva_gym.adapters.mujoco import MujocoAdapter  # noqa: E402
 
-__all__ = ["ADAPTER", "MetaWorldAdapter", "SeedOnReset", "make_metaworld"]
+__all__ = ["ADAPTER", "CONFIG", "MetaWorldAdapter", "SeedOnReset", "make_metaworld"]
 
 # Spaces with their own RNGs (used only at reset) and rendering handles.
-_SKIP = (*_MUJOCO_SKIP, "goal_space", "_random_reset_space", "sawyer_observation_space")
+_HANDLES = ("goal_space", "_random_reset_space", "sawyer_observation_space")
+# Configuration only ``SawyerXYZEnv.__init__`` and the tasks' ``__init__`` write: the
+# hand and mocap bounds and each task's ``init_config`` (its reset reads it, never
+# writes it). tests/test_sim_adapters.py checks over steps and resets that they stay bit-identical.
+CONFIG = ("hand_low", "hand_high", "mocap_low", "mocap_high", "init_config")
+_SKIP = (*_MUJOCO_SKIP, *_HANDLES, *CONFIG)
 
 
 class MetaWorldAdapter(MujocoAdapter):
     """Adapter for Meta-World's ``SawyerXYZEnv`` (all v3 tasks): the MuJoCo snapshot with
-    Meta-World's reset-only spaces skipped."""
+    Meta-World's reset-only spaces and its constructor's configuration skipped."""
 
     name = "metaworld"
     skip = _SKIP

@@ -3,8 +3,9 @@
 A MuJoCo env's state has two halves, and a bit-exact restore needs both:
 
 * the physics, in ``mjData``: ``mj_getState`` / ``mj_setState`` with
-  ``mjSTATE_INTEGRATION`` (time, qpos, qvel, act, the solver's warm start,
-  ctrl, applied forces, equality flags, mocap pose, userdata, plugin state),
+  ``mjSTATE_INTEGRATION``'s fields (time, qpos, qvel, act, the solver's warm
+  start, ctrl, applied forces, equality flags, mocap pose, userdata, plugin
+  state), copied as the bytes ``mj_getState`` would copy,
   plus the *derived* arrays that ``mj_step`` leaves behind (``xpos``,
   ``xquat``, ``site_xpos``, ``sensordata``, ``cfrc_ext``, ...). After a step
   they still hold the values of the last forward pass, and envs read them
@@ -14,7 +15,8 @@ A MuJoCo env's state has two halves, and a bit-exact restore needs both:
   overwrite the warm start;
 * the Python side: every plain-data attribute of the env (targets, goals,
   counters, cached observations), taken by
-  :func:`sva_gym.sim.snapshots.capture_attributes`.
+  :class:`sva_gym.sim.snapshots.AttributeSnapshot` (the per-class plan of
+  :func:`~sva_gym.sim.snapshots.capture_attributes`).
 
 ``env.data`` is never replaced (some envs keep live views into it); every
 array is written back in place. :class:`Physics` is shared with the
@@ -24,17 +26,16 @@ Meta-World and robosuite adapters.
 from __future__ import annotations
 
 import ctypes
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from sva_gym.errors import require_package
-from sva_gym.sim.snapshots import capture_attributes, restore_attributes
+from sva_gym.sim.snapshots import AttributeSnapshot
 
 mujoco = require_package("mujoco", extra="mujoco")
 
-__all__ = ["ADAPTER", "DERIVED_FIELDS", "MujocoAdapter", "MujocoState", "Physics"]
+__all__ = ["ADAPTER", "CONFIG", "DERIVED_FIELDS", "INTEGRATION_FIELDS", "MujocoAdapter", "MujocoState", "Physics"]
 
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 
@@ -57,14 +58,37 @@ DERIVED_FIELDS: tuple[str, ...] = (
 )  # fmt: skip
 
 
+# The arrays ``mjSTATE_INTEGRATION`` covers (``time`` aside, a scalar of ``mjData`` itself).
+INTEGRATION_FIELDS: tuple[str, ...] = (
+    "qpos", "qvel", "act", "qacc_warmstart", "plugin_state", "ctrl", "qfrc_applied",
+    "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata",
+)  # fmt: skip
+
+# Two saved arrays closer than this in mjData's buffer are copied as one span, the bytes
+# between them included (one memcpy is cheaper than two calls); wider gaps are skipped.
+MERGE_GAP = 8192
+
+
+def _span(view: np.ndarray) -> tuple[int, int]:
+    start = view.__array_interface__["data"][0]
+    return start, start + view.nbytes
+
+
 class Physics:
     """Cached views into one ``mjData`` for fast, in-place snapshots of its state.
 
-    The derived arrays sit next to each other in ``mjData``'s one fixed buffer
-    (``mj_makeData`` lays them out in ``mjxmacro`` order), so they are saved as
-    one byte span from the first to the last of them: one copy instead of ~40,
-    and the arrays in between (``qM``, ``qLD``, ``qfrc_spring``, ...) come along.
-    If the layout is not as expected the arrays are copied one by one.
+    The integration state (the arrays of ``mjSTATE_INTEGRATION``) and the derived
+    arrays sit in ``mjData``'s one fixed buffer, in ``mjxmacro`` order, so they are
+    saved as a few byte spans of it: each run of saved arrays closer than
+    :data:`MERGE_GAP` is one span, the arrays in between (``qM``, ``qLD``, ...)
+    coming along, and wide gaps (Meta-World's 136 KB ``bvh_active``, written by
+    collision detection for the renderer) are left out. A snapshot is then one
+    ``np.concatenate`` of 1-3 spans plus ``data.time``, and a restore one slice
+    assignment per span: the same bytes ``mj_getState`` / ``mj_setState`` would copy
+    for the integration state, without a second pass for the derived arrays. If the
+    layout is not as expected (a field outside the buffer), the integration state
+    goes through ``mj_getState`` / ``mj_setState`` and the derived arrays are copied
+    one by one.
 
     Args:
         model: the ``mujoco.MjModel``.
@@ -74,29 +98,59 @@ class Physics:
     def __init__(self, model: Any, data: Any) -> None:
         self.model, self.data = model, data
         self.size = mujoco.mj_stateSize(model, STATE_SPEC)
-        views = [getattr(data, f, None) for f in DERIVED_FIELDS]
-        views = [v for v in views if v is not None and v.size > 0]
-        starts = [v.__array_interface__["data"][0] for v in views]
-        lo = min(starts)
-        hi = max(s + v.nbytes for s, v in zip(starts, views, strict=True))
-        if sum(v.nbytes for v in views) <= hi - lo <= data.nbuffer:
-            span = (ctypes.c_uint8 * (hi - lo)).from_address(lo)
-            self.views: tuple[np.ndarray, ...] = (np.ctypeslib.as_array(span),)
+        names = [f for f in (*INTEGRATION_FIELDS, *DERIVED_FIELDS) if hasattr(data, f)]
+        views = {f: getattr(data, f) for f in names}
+        views = {f: v for f, v in views.items() if v.size > 0}
+        self.fields = {f: _span(v) for f, v in views.items()}
+        base = _span(data.qpos)[0] if data.qpos.size else min(s for s, _ in self.fields.values())
+        inside = all(base <= s and e <= base + data.nbuffer for s, e in self.fields.values())
+        runs: list[list[int]] = []
+        for s, e in sorted(self.fields.values()):
+            if runs and s - runs[-1][1] <= MERGE_GAP:
+                runs[-1][1] = max(runs[-1][1], e)
+            else:
+                runs.append([s, e])
+        self.raw = inside and bool(runs)
+        if self.raw:
+            self.runs = tuple((s, e) for s, e in runs)
+            self.views: tuple[np.ndarray, ...] = tuple(
+                np.ctypeslib.as_array((ctypes.c_uint8 * (e - s)).from_address(s)) for s, e in runs
+            )
+            offsets = np.cumsum([0] + [e - s for s, e in runs])
+            self.slices = tuple(slice(int(a), int(b)) for a, b in zip(offsets[:-1], offsets[1:], strict=True))
+            self.nbytes = int(offsets[-1])
         else:  # pragma: no cover - a future MuJoCo with another layout
-            self.views = tuple(views)
+            self.runs, self.slices, self.nbytes = (), (), 0
+            self.views = tuple(v for f, v in views.items() if f in DERIVED_FIELDS)
 
-    def get(self) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
-        """``(integration state [size], derived arrays)``, all fresh copies."""
-        state = np.empty(self.size)
+    def get(self) -> tuple[Any, Any]:
+        """A fresh copy of the state: ``(spans, time)``, or ``(integration state, derived arrays)``."""
+        if self.raw:
+            views = self.views
+            return (np.concatenate(views) if len(views) > 1 else views[0].copy()), self.data.time
+        state = np.empty(self.size)  # pragma: no cover - the fallback layout
         mujoco.mj_getState(self.model, self.data, state, STATE_SPEC)
         return state, tuple(v.copy() for v in self.views)
 
-    def set(self, saved: tuple[np.ndarray, tuple[np.ndarray, ...]]) -> None:
+    def set(self, saved: tuple[Any, Any]) -> None:
         """Write a :meth:`get` result back in place (no ``mj_forward``)."""
-        state, derived = saved
+        if self.raw:
+            buf, self.data.time = saved
+            for view, part in zip(self.views, self.slices, strict=True):
+                view[:] = buf[part]
+            return
+        state, derived = saved  # pragma: no cover - the fallback layout
         mujoco.mj_setState(self.model, self.data, state, STATE_SPEC)
         for view, value in zip(self.views, derived, strict=True):
             np.copyto(view, value)
+
+    def field(self, saved: tuple[Any, Any], name: str) -> np.ndarray:
+        """The bytes of field ``name`` (a saved array) inside a :meth:`get` result (for tests)."""
+        start, end = self.fields[name]
+        for (s, e), part in zip(self.runs, self.slices, strict=True):
+            if s <= start and end <= e:
+                return saved[0][part][start - s : end - s]
+        raise KeyError(name)
 
 
 _PHYSICS: dict[int, Physics] = {}
@@ -116,27 +170,38 @@ def is_mujoco_pair(model: Any, data: Any) -> bool:
     return isinstance(model, mujoco.MjModel) and isinstance(data, mujoco.MjData)
 
 
-@dataclass(frozen=True, eq=False)
 class MujocoState:
-    """The saved state of one MuJoCo env: physics, derived arrays, Python attributes."""
+    """The saved state of one MuJoCo env: the physics (:meth:`Physics.get`) and the Python
+    attributes (an :class:`~sva_gym.sim.attributes.AttributeSnapshot`)."""
 
-    physics: np.ndarray
-    derived: tuple[np.ndarray, ...]
-    attributes: dict[str, Any]
+    __slots__ = ("physics", "attributes")
+
+    def __init__(self, physics: tuple[Any, Any], attributes: AttributeSnapshot) -> None:
+        self.physics, self.attributes = physics, attributes
 
     def __repr__(self) -> str:
-        return (
-            f"MujocoState(physics=[{self.physics.size}], derived={len(self.derived)} arrays, "
-            f"attributes={len(self.attributes)})"
-        )
+        return f"MujocoState(physics=[{self.physics[0].size}], attributes={len(self.attributes.as_dict())})"
 
 
-# Handles and configuration, never per-step state; the RNG is saved by sva_gym.snapshot.
-SKIP: tuple[str, ...] = (
+# Handles and objects, never per-step state; the RNG is saved by sva_gym.snapshot.
+HANDLES: tuple[str, ...] = (
     "model", "data", "mujoco_renderer", "_np_random", "_np_random_seed",
     "observation_space", "action_space", "spec", "metadata", "_ezpickle_args",
     "_ezpickle_kwargs", "fullpath", "_mujoco", "_utils", "_model_names",
 )  # fmt: skip
+
+# Configuration that only the constructors write (``MujocoEnv.__init__`` and the v5
+# envs' own ``__init__``; no ``step``, ``reset`` or ``reset_model`` of Gymnasium's
+# MuJoCo envs, Gymnasium-Robotics or Meta-World assigns or mutates them), so a
+# snapshot does not copy them: ``init_qpos`` / ``init_qvel`` are read by every
+# reset, never written. tests/test_sim_adapters.py checks over steps, contacts and
+# resets that they stay bit-identical.
+CONFIG: tuple[str, ...] = (
+    "init_qpos", "init_qvel", "frame_skip", "width", "height", "camera_name", "camera_id",
+    "render_mode", "observation_structure",
+)  # fmt: skip
+
+SKIP: tuple[str, ...] = (*HANDLES, *CONFIG)
 
 
 class MujocoAdapter:
@@ -150,18 +215,17 @@ class MujocoAdapter:
     """
 
     name = "mujoco"
-    skip: tuple[str, ...] = SKIP  # attributes that are objects or reset-only, never per-step state
+    skip: tuple[str, ...] = SKIP  # attributes that are objects or configuration, never per-step state
 
     def matches(self, env: Any) -> bool:
         return is_mujoco_pair(getattr(env, "model", None), getattr(env, "data", None))
 
     def get_state(self, env: Any) -> MujocoState:
-        physics, derived = physics_of(env.model, env.data).get()
-        return MujocoState(physics, derived, capture_attributes(env, self.skip))
+        return MujocoState(physics_of(env.model, env.data).get(), AttributeSnapshot.take(env, self.skip))
 
     def set_state(self, env: Any, state: MujocoState) -> None:
-        physics_of(env.model, env.data).set((state.physics, state.derived))
-        restore_attributes(env, state.attributes)
+        physics_of(env.model, env.data).set(state.physics)
+        state.attributes.put(env)
 
 
 ADAPTER = MujocoAdapter()
