@@ -210,6 +210,25 @@ class _BCPolicy:
         else:
             self.generator.manual_seed(int(seed))
 
+    def new_stream(self, seed: int | None) -> Any:
+        """A fresh sampling generator, the one ``seed(seed)`` would give, for ``sample_batch``'s
+        ``streams``."""
+        g = self.torch.Generator()
+        if seed is None:
+            g.seed()
+        else:
+            g.manual_seed(int(seed))
+        return g
+
+    def _streams(self, obs_batch: Sequence[Any], n: Any, streams: Sequence[Any] | None) -> tuple[list[int], list[Any]]:
+        """One checked count and one generator per observation of a ``sample_batch`` call."""
+        ns = [_check_n(n)] * len(obs_batch) if isinstance(n, int | np.integer) else [_check_n(k) for k in n]
+        gens = list(streams) if streams is not None else [self.generator] * len(ns)
+        if len(ns) != len(obs_batch) or len(gens) != len(ns):
+            raise PolicyError(f"sample_batch got {len(obs_batch)} observations, {len(ns)} counts and "
+                              f"{len(gens)} streams")
+        return ns, gens
+
     def _fitted(self) -> Any:
         if self.net is None:
             raise PolicyError(f"{type(self).__name__} is not fitted; call fit(demonstrations) or load(path) first")
@@ -380,6 +399,23 @@ class GaussianBCPolicy(_BCPolicy):
         eps = self.torch.randn((n, len(mean)), generator=self.generator, dtype=self.torch.float64).numpy()
         return self._clip(mean + std * eps)
 
+    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
+                     streams: Sequence[Any] | None = None) -> Any:
+        """``sample`` for every observation of ``obs_batch`` with one forward pass
+        (:class:`sva_gym.protocols.BatchedPolicy`): ``[B, n, action_dim]`` for an integer ``n``, a
+        list for one count per observation. Item ``i`` draws from ``streams[i]`` (from
+        :meth:`new_stream`) or, without streams, from the policy's generator, in order: the draws of
+        ``sample(obs_batch[i], n[i])`` (the batched forward pass may round differently in the last
+        bits)."""
+        ns, gens = self._streams(obs_batch, n, streams)
+        torch = self.torch
+        with torch.no_grad():
+            mean, log_std = self._forward(torch.cat([self._obs(o) for o in obs_batch]))
+        mean, std = mean.double().numpy(), log_std.double().exp().numpy()
+        out = [self._clip(mean[i] + std[i] * torch.randn((k, mean.shape[1]), generator=g, dtype=torch.float64).numpy())
+               for i, (k, g) in enumerate(zip(ns, gens, strict=True))]
+        return np.stack(out) if isinstance(n, int | np.integer) else out
+
     def log_prob(self, obs: Any, candidates: Any) -> np.ndarray:
         """``[n]`` Gaussian log-densities of ``candidates`` ``[n, action_dim]``."""
         mean, std = self._dist(obs)
@@ -540,6 +576,39 @@ class DiffusionBCPolicy(_BCPolicy):
         self._fitted()
         x = self.torch.randn((n, self.horizon * self.action_dim), generator=self.generator)
         return self._denoise(obs, x, self.sampler)
+
+    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
+                     streams: Sequence[Any] | None = None) -> Any:
+        """``sample`` for every observation of ``obs_batch``, all chunks denoised together (one
+        forward pass per denoising step; :class:`sva_gym.protocols.BatchedPolicy`). Item ``i``'s
+        initial noise, and a DDPM sampler's noise at every step, come from ``streams[i]`` (from
+        :meth:`new_stream`) or, without streams, from the policy's generator: the draws of
+        ``sample(obs_batch[i], n[i])`` (a DDPM sampler without streams makes those calls one by
+        one, since its step noise would interleave the items' draws)."""
+        ns, gens = self._streams(obs_batch, n, streams)
+        self._fitted()
+        if streams is None and self.scheduler == "ddpm":  # one generator's order: call by call
+            out = [self.sample(o, k) for o, k in zip(obs_batch, ns, strict=True)]
+            return np.stack(out) if isinstance(n, int | np.integer) else out
+        torch, d = self.torch, self.horizon * self.action_dim
+        x = torch.cat([torch.randn((k, d), generator=g) for k, g in zip(ns, gens, strict=True)])
+        obs_t = torch.cat([self._obs(o).expand(k, -1) for o, k in zip(obs_batch, ns, strict=True)])
+        ends = np.cumsum([0, *ns]).tolist()
+        spans = list(zip(ends[:-1], ends[1:], strict=True))
+        sampler = self.sampler
+        sampler.set_timesteps(self.num_inference_steps)
+        ddpm = isinstance(sampler, self._ddpm)
+        with torch.no_grad():
+            for t in sampler.timesteps:
+                eps = self._eps(x, obs_t, t.expand(len(x)))
+                x = torch.cat([sampler.step(eps[a:b], t, x[a:b], **({"generator": g} if ddpm else {})).prev_sample
+                               for (a, b), g in zip(spans, gens, strict=True)])
+            a_all = self._unscale(x.reshape(len(x), self.horizon, self.action_dim))
+        flat = self._clip(a_all.double().numpy())
+        if self.horizon == 1:
+            flat = flat[:, 0]
+        out = [flat[a:b] for a, b in spans]
+        return np.stack(out) if isinstance(n, int | np.integer) else out
 
     def mode(self, obs: Any) -> np.ndarray:
         """The DDIM chunk from zero noise (no generator draw)."""

@@ -17,7 +17,7 @@ same estimate as :func:`sva_gym.act.kde_log_frequency`), or its distance to the 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -121,6 +121,55 @@ class NoiseChunkPolicy:
     def sample(self, obs: Any, n: int) -> np.ndarray:
         """``[n, ...]`` chunks from ``n`` fresh noise samples (one batched model call)."""
         return self._call(obs, self.noise(_check_n(n)))
+
+    def new_stream(self, seed: int | None) -> Any:
+        """A fresh noise generator, the one ``seed(seed)`` would give, for ``sample_batch``'s
+        ``streams``."""
+        g = self.torch.Generator(device=self.device)
+        if seed is None:
+            g.seed()
+        else:
+            g.manual_seed(int(seed))
+        return g
+
+    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
+                     streams: Sequence[Any] | None = None) -> Any:
+        """``sample`` for every observation of ``obs_batch`` in one model call
+        (:class:`sva_gym.protocols.BatchedPolicy`): ``[B, n, ...]`` for an integer ``n``, a list for
+        one count per observation. Item ``i``'s noise comes from ``streams[i]`` (from
+        :meth:`new_stream`) or, without streams, from the adapter's generator, in order: the noise
+        ``sample(obs_batch[i], n[i])`` would draw.
+
+        >>> pi = NoiseChunkPolicy(lambda obs, noise: obs[:, None, :2] + noise, noise_shape=(3, 2))
+        >>> a, b = pi.sample_batch([np.zeros(4), np.ones(4)], [2, 1], [pi.new_stream(0), pi.new_stream(1)])
+        >>> bool((a == NoiseChunkPolicy(pi.fn, noise_shape=(3, 2), seed=0).sample(np.zeros(4), 2)).all())
+        True
+        """
+        th = self.torch
+        ns = [_check_n(n)] * len(obs_batch) if isinstance(n, int | np.integer) else [_check_n(k) for k in n]
+        gens = list(streams) if streams is not None else [self.generator] * len(ns)
+        if len(ns) != len(obs_batch) or len(gens) != len(ns):
+            raise PolicyError(f"sample_batch got {len(obs_batch)} observations, {len(ns)} counts and "
+                              f"{len(gens)} streams")
+        noise = th.cat([th.randn((k, *self.noise_shape), generator=g, device=self.device, dtype=self.dtype)
+                        for k, g in zip(ns, gens, strict=True)])
+        parts = [self.batch(o, k) for o, k in zip(obs_batch, ns, strict=True)]
+        if isinstance(parts[0], dict):
+            batch = {key: (sum((p[key] for p in parts), []) if isinstance(parts[0][key], list)
+                           else th.cat([p[key] for p in parts])) for key in parts[0]}
+        else:
+            batch = th.cat(parts)
+        with th.no_grad():
+            out = self.fn(batch, noise)
+        if hasattr(out, "detach"):
+            out = out.detach().cpu().double().numpy()
+        out = np.asarray(out, np.float64)
+        if out.ndim < 1 or len(out) != len(noise):
+            raise PolicyError(f"{type(self).__name__}: the model returned shape {out.shape} for {len(noise)} "
+                              f"noise samples; expected [{len(noise)}, ...]")
+        ends = np.cumsum([0, *ns]).tolist()
+        items = [out[a:b] for a, b in zip(ends[:-1], ends[1:], strict=True)]
+        return np.stack(items) if isinstance(n, int | np.integer) else items
 
     def mode(self, obs: Any) -> np.ndarray:
         """The chunk the model makes from zero noise (no generator draw)."""

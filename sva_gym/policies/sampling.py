@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,28 @@ def _as_callable(fn: Any) -> Callable[[Any], np.ndarray]:
     if not callable(fn):
         raise TypeError(f"expected a callable obs -> action or a torch module, got {type(fn).__name__}")
     return fn
+
+
+def _per_item(policy: Any, obs_batch: Sequence[Any], n: int | Sequence[int],
+              streams: Sequence[Any] | None) -> Any:
+    """``sample_batch`` of a policy whose ``sample`` draws from ``policy.rng``: each item is one
+    ``sample`` call, drawing from its own stream (``streams[i]`` swapped in for the call) or,
+    without streams, from the policy's own, in order. Stacked ``[B, n, ...]`` for an integer ``n``."""
+    ns = [int(n)] * len(obs_batch) if isinstance(n, int | np.integer) else [int(k) for k in n]
+    if len(ns) != len(obs_batch) or (streams is not None and len(streams) != len(obs_batch)):
+        raise ValueError(f"sample_batch needs one count and one stream per observation, got "
+                         f"{len(obs_batch)} observations, {len(ns)} counts"
+                         + ("" if streams is None else f", {len(streams)} streams"))
+    out = []
+    own = policy.rng
+    try:
+        for i, (obs, k) in enumerate(zip(obs_batch, ns, strict=True)):
+            if streams is not None:
+                policy.rng = streams[i]
+            out.append(policy.sample(obs, k))
+    finally:
+        policy.rng = own
+    return np.stack(out) if isinstance(n, int | np.integer) else out
 
 
 class GaussianPolicy:
@@ -84,6 +106,19 @@ class GaussianPolicy:
     def seed(self, seed: int | None) -> None:
         """Reseed the policy's generator."""
         self.rng = np.random.default_rng(seed)
+
+    def new_stream(self, seed: int | None) -> np.random.Generator:
+        """A fresh generator, the one ``seed(seed)`` would give, for ``sample_batch``'s ``streams``."""
+        return np.random.default_rng(seed)
+
+    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
+                     streams: Sequence[np.random.Generator] | None = None) -> Any:
+        """``sample`` for each observation of ``obs_batch`` (:class:`sva_gym.protocols.BatchedPolicy`):
+        ``[B, n, ...]`` for an integer ``n``, a list for one count per observation. Item ``i`` draws
+        from ``streams[i]`` (from :meth:`new_stream`) or, without streams, from the policy's own
+        generator; either way it is bit for bit the ``sample`` call. The controller is called once
+        per observation, so this saves calls only where the caller batches across searches."""
+        return _per_item(self, obs_batch, n, streams)
 
     def mean(self, obs: Any) -> np.ndarray:
         """The noiseless action, ``[*action_shape]``."""
@@ -145,6 +180,19 @@ class EpsilonGreedyPolicy:
     def seed(self, seed: int | None) -> None:
         """Reseed the policy's generator."""
         self.rng = np.random.default_rng(seed)
+
+    def new_stream(self, seed: int | None) -> np.random.Generator:
+        """A fresh generator, the one ``seed(seed)`` would give, for ``sample_batch``'s ``streams``."""
+        return np.random.default_rng(seed)
+
+    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
+                     streams: Sequence[np.random.Generator] | None = None) -> Any:
+        """``sample`` for each observation of ``obs_batch`` (:class:`sva_gym.protocols.BatchedPolicy`):
+        ``[B, n, ...]`` for an integer ``n``, a list for one count per observation. Item ``i`` draws
+        from ``streams[i]`` (from :meth:`new_stream`) or, without streams, from the policy's own
+        generator; either way it is bit for bit the ``sample`` call. The controller is called once
+        per observation, so this saves calls only where the caller batches across searches."""
+        return _per_item(self, obs_batch, n, streams)
 
     def sample(self, obs: Any, n: int) -> np.ndarray:
         greedy = int(self.fn(obs))

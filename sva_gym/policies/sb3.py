@@ -33,6 +33,7 @@ gSDE (``use_sde=True``) and other distributions (multi-discrete, multi-binary) a
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -179,6 +180,50 @@ class SB3Policy:
                 out = np.clip(out, self.low, self.high)
             return out
 
+    def new_stream(self, seed: int | None) -> Any:
+        """A fresh ``torch.Generator`` on the policy's device, the one ``seed(seed)`` would give,
+        for ``sample_batch``'s ``streams``."""
+        g = self.torch.Generator(device=self.device)
+        if seed is None:
+            g.seed()
+        else:
+            g.manual_seed(int(seed))
+        return g
+
+    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
+                     streams: Sequence[Any] | None = None) -> Any:
+        """``sample`` for every observation of ``obs_batch`` in one forward pass
+        (:class:`sva_gym.protocols.BatchedPolicy`): ``[B, n, ...]`` for an integer ``n``, a list
+        for one count per observation. Item ``i`` draws its noise from ``streams[i]`` (from
+        :meth:`new_stream`) or, without streams, from the adapter's generator, in order: the
+        draws of ``sample(obs_batch[i], n[i])``; the forward pass over the whole batch may round
+        differently from one over ``n[i]`` rows in the last bits."""
+        ns = _counts(n, len(obs_batch))
+        gens = list(streams) if streams is not None else [self.generator] * len(ns)
+        if len(gens) != len(ns):
+            raise PolicyError(f"sample_batch got {len(ns)} observations but {len(gens)} streams")
+        th = self.torch
+        with th.no_grad():
+            obs_t = _cat(th, [self._obs_batch(o, self._check_n(k)) for o, k in zip(obs_batch, ns, strict=True)])
+            ends = np.cumsum([0, *ns]).tolist()
+            if self.discrete:
+                probs = self.policy.get_distribution(obs_t).distribution.probs.double()
+                out = [th.multinomial(probs[a:b], 1, generator=g)[:, 0].cpu().numpy().astype(np.int64)
+                       for a, b, g in zip(ends[:-1], ends[1:], gens, strict=True)]
+            else:
+                mean, std = self._gaussian(obs_t)
+                eps = th.cat([th.randn((k, *mean.shape[1:]), generator=g, dtype=th.float64, device=self.device)
+                              for k, g in zip(ns, gens, strict=True)])
+                u = mean + std * eps
+                if self.kind == "SAC":
+                    flat = self.low + 0.5 * (th.tanh(u).cpu().numpy() + 1.0) * (self.high - self.low)
+                else:
+                    flat = u.cpu().numpy()
+                    if self.kind in ("TD3", "DDPG") or self.clip:
+                        flat = np.clip(flat, self.low, self.high)
+                out = [flat[a:b] for a, b in zip(ends[:-1], ends[1:], strict=True)]
+        return np.stack(out) if isinstance(n, int | np.integer) else out
+
     def log_prob(self, obs: Any, candidates: Any) -> np.ndarray:
         """``[n]`` log-densities (discrete: log-probabilities) of ``candidates`` in env units."""
         th = self.torch
@@ -215,6 +260,21 @@ class SB3Policy:
             else:
                 per = _normal_log_pdf(a, mean, std)
             return per.reshape(n, -1).sum(1).cpu().numpy()
+
+
+def _counts(n: Any, b: int) -> list[int]:
+    """One count per observation: ``n`` repeated ``b`` times, or ``n`` itself (checked)."""
+    ns = [int(n)] * b if isinstance(n, int | np.integer) else [int(k) for k in n]
+    if len(ns) != b:
+        raise PolicyError(f"sample_batch got {b} observations but {len(ns)} counts")
+    return ns
+
+
+def _cat(torch: Any, parts: list[Any]) -> Any:
+    """Batches (tensors, dicts of tensors) joined along their first axis."""
+    if isinstance(parts[0], dict):
+        return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+    return torch.cat(parts)
 
 
 def _normal_log_pdf(x: Any, mean: Any, std: Any) -> Any:
