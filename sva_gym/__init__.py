@@ -6,7 +6,8 @@ The public names by stage (each stage is also a subpackage of the same name):
 
 - simulator: :func:`snapshot`, :func:`restore`, :func:`check_restore`, :func:`register_adapter`,
   :func:`run_episode`
-- search: :class:`SearchWrapper`, :class:`SearchConfig`, :func:`collect`, :func:`run_mcts`, :class:`Tree`
+- search: :class:`SearchWrapper`, :class:`LockstepSearch`, :class:`SearchConfig`, :func:`collect`,
+  :func:`run_mcts`, :class:`Tree`
 - data: :class:`ValueDataset`, :class:`Sample`, :func:`advantage_targets`
 - value: :class:`QModel`, :class:`PreferenceScorer`, :class:`TransformerQModel`, :func:`load_model`
 - act: :class:`BestOfNPolicy`
@@ -39,8 +40,9 @@ from sva_gym.evaluate import (
 )
 from sva_gym.policies import EpsilonGreedyPolicy, GaussianPolicy, MixturePolicy
 from sva_gym.presets import PAPER, PaperPreset, paper_preset
-from sva_gym.protocols import LogProbPolicy, SamplingPolicy, StatefulEnv
+from sva_gym.protocols import BatchedPolicy, LogProbPolicy, SamplingPolicy, StatefulEnv
 from sva_gym.search import (
+    LockstepSearch,
     SearchConfig,
     SearchResult,
     SearchStats,
@@ -67,6 +69,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BaseArm",
+    "BatchedPolicy",
     "BestOfNArm",
     "BestOfNPolicy",
     "CandidateScores",
@@ -79,6 +82,7 @@ __all__ = [
     "EpsilonGreedyPolicy",
     "EvalResults",
     "GaussianPolicy",
+    "LockstepSearch",
     "LogProbPolicy",
     "MixturePolicy",
     "NoSuccessWarning",

@@ -29,7 +29,28 @@ from sva_gym.sim.rollout import (
 )
 from sva_gym.sim.snapshots import Snapshot, restore, snapshot
 
-__all__ = ["EnvCallbacks", "unique_candidates"]
+__all__ = ["EnvCallbacks", "log_prob_prior", "unique_candidates"]
+
+
+def log_prob_prior(lp: Any, n: int) -> np.ndarray:
+    """PUCT priors from the ``[n]`` log-probabilities ``lp`` that ``policy.log_prob`` gave the
+    distinct candidates of a node: ``softmax(lp)``.
+
+    Raises:
+        PolicyError: ``lp`` is not ``n`` finite numbers.
+
+    >>> log_prob_prior([0.0, 0.0], 2)
+    array([0.5, 0.5])
+    """
+    lp = np.asarray(lp, np.float64).reshape(-1)
+    values = lp.tolist()
+    if lp.shape != (n,) or not all(map(math.isfinite, values)):
+        raise PolicyError(
+            f"policy.log_prob(obs, candidates) must return {n} finite numbers, "
+            f"got shape {lp.shape}"
+        )
+    p = np.exp(lp - max(values))  # max of finite floats: lp.max(), up to the sign of a zero
+    return p / p.sum()
 
 
 def unique_candidates(candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -141,15 +162,7 @@ class EnvCallbacks:
             raise policy_error(exc, obs, len(uniq)) from exc
         finally:
             self.stats.policy_seconds += time.perf_counter() - t0
-        lp = np.asarray(lp, np.float64).reshape(-1)
-        values = lp.tolist()
-        if lp.shape != (len(uniq),) or not all(map(math.isfinite, values)):
-            raise PolicyError(
-                f"policy.log_prob(obs, candidates) must return {len(uniq)} finite numbers, "
-                f"got shape {lp.shape}"
-            )
-        p = np.exp(lp - max(values))  # max of finite floats: lp.max(), up to the sign of a zero
-        return p / p.sum()
+        return log_prob_prior(lp, len(uniq))
 
     def transition(self, state: Snapshot, candidate: np.ndarray) -> Transition:
         self._goto(state)
