@@ -4,7 +4,8 @@ A Gymnasium ``Dict`` observation of a camera env is ``{"image": uint8 [H, W, C],
 float [D]}`` and optionally ``"instruction": str``. :class:`ObsKey` describes one entry
 (name, shape, dtype and how it is stored), :func:`obs_keys` reads the layout of one
 observation, and :class:`LazyObs` is a read-only mapping whose entries may be computed on
-first access: a camera wrapper renders its image only when someone reads it, and a dataset
+first access (a camera wrapper's observations follow the same ``lazy_layout`` protocol and
+render their image only when someone reads it), and a dataset
 read from disk decodes an image only when a sample's ``obs["image"]`` is read.
 
 Images are stored as PNG bytes (:func:`encode_png` / :func:`decode_png`, written with
@@ -148,12 +149,20 @@ class ObsKey:
 def obs_keys(obs: Mapping[str, Any]) -> tuple[ObsKey, ...]:
     """The layout of a dict observation, keys sorted (a :class:`LazyObs`'s pending entries
     are described without computing them)."""
-    if isinstance(obs, LazyObs):
-        return obs.keys_layout()
     bad = [k for k in obs if not isinstance(k, str)]
     if bad:
         raise DatasetError(f"dict observation keys must be strings, got {bad}")
-    return tuple(ObsKey.of(k, obs[k]) for k in sorted(obs))
+    layout = getattr(obs, "lazy_layout", None)
+    pending = layout() if callable(layout) else {}
+    out = []
+    for k in sorted(obs):
+        if k in pending:
+            shape, dtype = tuple(pending[k][0]), str(pending[k][1])
+            png = dtype == "uint8" and len(shape) == 3 and 1 <= shape[2] <= 4
+            out.append(ObsKey(k, shape, dtype, "png" if png else "list"))
+        else:
+            out.append(ObsKey.of(k, obs[k]))
+    return tuple(out)
 
 
 def obs_fingerprint(obs: Any) -> bytes:
@@ -230,16 +239,11 @@ class LazyObs(Mapping):
         """The stored PNG bytes of entry ``key``, if it came from a file."""
         return self._encoded.get(key)
 
-    def keys_layout(self) -> tuple[ObsKey, ...]:
-        out = []
-        for k in self:
-            if k in self._values:
-                out.append(ObsKey.of(k, self._values[k]))
-            else:
-                shape, dtype = self._shapes[k], self._dtypes.get(k, "uint8")
-                png = dtype == "uint8" and len(shape) == 3 and 1 <= shape[2] <= 4
-                out.append(ObsKey(k, shape, dtype, "png" if png else "list"))
-        return tuple(out)
+    def lazy_layout(self) -> dict[str, tuple[tuple[int, ...], str]]:
+        """``name -> (shape, dtype)`` of the entries not computed yet: the protocol by which
+        :func:`obs_keys` learns a mapping's layout without computing them (a camera
+        wrapper's observations implement it too)."""
+        return {k: (self._shapes[k], self._dtypes.get(k, "uint8")) for k in self._lazy}
 
     def fingerprint(self) -> bytes:
         if self._fp is None:
@@ -260,5 +264,5 @@ class LazyObs(Mapping):
 
     def __repr__(self) -> str:
         parts = [f"{k.name}: {k.dtype}{list(k.shape)}" + (" (lazy)" if k.name in self._lazy else "")
-                 for k in self.keys_layout()]
+                 for k in obs_keys(self)]
         return "LazyObs({" + ", ".join(parts) + "})"
