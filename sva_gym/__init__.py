@@ -9,7 +9,8 @@ The public names by stage (each stage is also a subpackage of the same name):
 - search: :class:`SearchWrapper`, :class:`LockstepSearch`, :class:`SearchConfig`, :func:`collect`,
   :func:`run_mcts`, :class:`Tree`
 - data: :class:`ValueDataset`, :class:`Sample`, :func:`advantage_targets`
-- value: :class:`QModel`, :class:`PreferenceScorer`, :class:`TransformerQModel`, :func:`load_model`
+- value: :class:`QModel`, :class:`PreferenceScorer`, :class:`TransformerQModel`,
+  :class:`ImageQModel`, :func:`load_model`
 - act: :class:`BestOfNPolicy`
 - evaluate: :func:`evaluate_arms`, :func:`pass_at_k`
 - the paper's settings: :func:`paper_preset`, :data:`PAPER` (:mod:`sva_gym.presets`)
@@ -63,7 +64,14 @@ from sva_gym.sim import (
     run_episode,
     snapshot,
 )
-from sva_gym.value import PreferenceScorer, QModel, QModelConfig, TransformerQModel, load_model
+from sva_gym.value import (
+    ImageQModel,
+    PreferenceScorer,
+    QModel,
+    QModelConfig,
+    TransformerQModel,
+    load_model,
+)
 
 __version__ = "0.1.0"
 
@@ -82,6 +90,7 @@ __all__ = [
     "EpsilonGreedyPolicy",
     "EvalResults",
     "GaussianPolicy",
+    "ImageQModel",
     "LockstepSearch",
     "LogProbPolicy",
     "MixturePolicy",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from sva_gym.value import preference, qmodel
+from sva_gym.value import image, preference, qmodel
 from sva_gym.value.base import read_model_file
 from sva_gym.value.transformer import storage
 
@@ -14,13 +14,14 @@ __all__ = ["load_model"]
 
 def load_model(path: str | os.PathLike, **kwargs: Any) -> Any:
     """The scorer saved at ``path``: a :class:`~sva_gym.QModel`, a
-    :class:`~sva_gym.PreferenceScorer` or a :class:`~sva_gym.TransformerQModel`, whichever
-    wrote it.
+    :class:`~sva_gym.PreferenceScorer`, a :class:`~sva_gym.TransformerQModel` or an
+    :class:`~sva_gym.ImageQModel`, whichever wrote it.
 
     Args:
         path: a file written by a scorer's ``save``.
         **kwargs: passed to that class's loader (``progress=``; ``model_path=`` for a
-            transformer whose backbone moved).
+            transformer whose backbone moved; ``encoder=`` for an image model over frozen
+            features).
 
     Raises:
         FileNotFoundError: nothing at ``path``.
@@ -39,6 +40,7 @@ def load_model(path: str | os.PathLike, **kwargs: Any) -> Any:
         qmodel.FORMAT: qmodel.QModel.from_payload,
         preference.FORMAT: preference.PreferenceScorer.from_payload,
         storage.FORMAT: TransformerQModel.from_payload,
+        image.FORMAT: image.ImageQModel.from_payload,
     }
     path, payload = read_model_file(path, "model", tuple(loaders))
     return loaders[payload["format"]](payload, path, **kwargs)
