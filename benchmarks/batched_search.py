@@ -29,6 +29,7 @@ import sva_gym
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _record  # noqa: E402
+from render import BATCHED_COLUMNS, batched_rows  # noqa: E402
 
 
 class LatencyPolicy:
@@ -128,22 +129,6 @@ def run_k(k: int, args, overshoot: float) -> dict:
             "lock_shares": shares(st.search_seconds, st.step_seconds, st.policy_seconds)}
 
 
-COLUMNS = [("K", "K", "d"), ("decisions", "decisions", "d"), ("sequential dec/s", "seq_dps", ".2f"),
-           ("lockstep dec/s", "lock_dps", ".2f"), ("speed-up", "sp", "r"),
-           ("policy calls (seq / lockstep)", "calls", "r"), ("items per call", "items_per_call", ".1f"),
-           ("lockstep env / policy / other", "ls", "r"), ("sequential env / policy / other", "ss", "r"),
-           ("identical", "identical", "")]
-
-
-def table_rows(rows: list[dict]) -> list[dict]:
-    def pct(s: dict) -> str:
-        return " / ".join(f"{100 * s[x]:.0f}%" for x in ("env", "policy", "other"))
-
-    return [{**r, "sp": f"**{r['speedup']:.1f}x**", "calls": f"{r['seq_calls']:,} / {r['lock_calls']:,}",
-             "ls": pct(r["lock_shares"]), "ss": pct(r["seq_shares"]),
-             "identical": "yes" if r["identical"] else "no"} for r in rows]
-
-
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -168,7 +153,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"K={k}: sequential {r['seq_dps']:.2f} dec/s, lockstep {r['lock_dps']:.2f} dec/s, "
               f"speed-up {r['speedup']:.1f}x, identical {r['identical']}", flush=True)
     print()
-    print("\n".join(_record.md_table(COLUMNS, table_rows(rows))))
+    print("\n".join(_record.md_table(BATCHED_COLUMNS, batched_rows(rows))))
     if args.json:
         table = {"rows": rows, "load_start": load0, "load_end": _record.load_average(),
                  "settings": {"task": args.task, "fixed_ms": args.fixed_ms, "item_ms": args.item_ms,

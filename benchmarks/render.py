@@ -4,9 +4,10 @@
     python benchmarks/render.py --out BENCHMARKS.md
 
 Every table comes from one record (``benchmarks/_record.py``) and names the command that
-wrote it, the date, the commit and the machine. Sections go by topic: search cost, snapshot
-cost, collection scaling, Q-model latency, the Meta-World suite. The benchmark scripts print
-their own tables with the functions here, so a script's output and this page agree.
+wrote it, the date, the commit and the machine. Sections go by topic: search cost (lockstep
+search included), snapshot cost, collection scaling, Q-model latency, the Meta-World suite. The
+benchmark scripts print their own tables with the functions here, so a script's output and
+this page agree.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ PACKAGES = {  # the versions each benchmark's provenance line names
                       "gymnasium-robotics"),
     "transformer_latency": ("torch", "transformers", "peft"),
     "metaworld": ("numpy", "torch", "gymnasium", "mujoco", "metaworld"),
+    "batched_search": ("numpy", "gymnasium", "mujoco", "metaworld"),
 }
 ARMS = {  # one sentence per arm of the Meta-World tables
     "base": "the frozen policy's single sample at every decision.",
@@ -213,6 +215,36 @@ def transformer_latency(rec: dict[str, Any], heading: str = "###") -> list[str]:
         (f"{m} ({tok[m][0]}+{tok[m][1]})" if m in tok else m, m, ".1f") for m in models]
     return [f"{heading} Scoring latency against N (ms per `predict` call)", "",
             *provenance(rec, t), *md_table(cols, t["rows"]), ""]
+
+
+BATCHED_COLUMNS = [("K", "K", "d"), ("decisions", "decisions", "d"),
+                   ("sequential dec/s", "seq_dps", ".2f"), ("lockstep dec/s", "lock_dps", ".2f"),
+                   ("speed-up", "sp", "r"), ("policy calls (seq / lockstep)", "calls", "r"),
+                   ("items per call", "items_per_call", ".1f"),
+                   ("lockstep env / policy / other", "ls", "r"),
+                   ("sequential env / policy / other", "ss", "r"), ("identical", "same", "")]
+
+
+def batched_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    def pct(x: dict[str, float]) -> str:
+        return " / ".join(_pct(x[k]) for k in ("env", "policy", "other"))
+
+    return [{**r, "sp": f"**{r['speedup']:.1f}x**", "calls": f"{r['seq_calls']:,} / {r['lock_calls']:,}",
+             "ls": pct(r["lock_shares"]), "ss": pct(r["seq_shares"]),
+             "same": "yes" if r["identical"] else "no"} for r in rows]
+
+
+def batched_search(rec: dict[str, Any]) -> list[str]:
+    """The table of one ``batched_search.py`` record (what the script prints)."""
+    t = rec["tables"]["batched"]
+    c = t["settings"]
+    return [f"`LockstepSearch` over K Meta-World {c['task']} envs against K `SearchWrapper` searches "
+            f"run one after another, the same {c['decisions']} searched decisions per env ({c['candidates']} "
+            f"candidates, {c['sims']} simulations, rollouts of {c['depth']} decisions). The policy is the "
+            f"scripted expert plus Gaussian noise (sigma {c['sigma']}) behind a wait of {c['fixed_ms']:g} ms "
+            f"per call plus {c['item_ms']:g} ms per candidate; both timed in full. **other**: snapshots, "
+            "restores, tree and samples; **identical**: the two gave the same samples.", "",
+            *provenance(rec, t), *md_table(BATCHED_COLUMNS, batched_rows(t["rows"])), ""]
 
 
 # ---------------------------------------------------------------- Meta-World suite
@@ -458,6 +490,8 @@ def page(recs: dict[str, dict[str, Any]]) -> str:
                   "of nine fixed-seed collections: a change that claims to leave the search as it "
                   "was must print the same lines (`search_fingerprint.py | diff - before.txt`).", "",
                   *fingerprint_table(recs["search_fingerprint"])]
+    if "batched_search" in recs:
+        lines += ["### Lockstep search with a slow policy", "", *batched_search(recs["batched_search"])]
     lines += ["## Snapshot cost", "",
               *terms([
                   ("step us", "one `env.step` after a restore; **snapshot us** / **restore us**: "
