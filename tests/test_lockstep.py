@@ -328,3 +328,46 @@ def test_lockstep_with_a_torch_policy_runs():
     ls.reset(range(4))
     assert all(int(r.visit_counts.sum()) == 4 for r in ls.search())
     assert ls.stats.policy_items >= 4 * ls.stats.rounds - 4
+
+
+# ---------------------------------------------------------------- lockstep batches in workers
+
+
+def _job_fields(out):
+    return out.status, fields(out.samples), json.dumps(out.episode, sort_keys=True), out.stats["env_steps"]
+
+
+def test_a_lockstep_batch_of_jobs_gives_each_job_its_own_samples():
+    from sva_gym.parallel.jobs import SearchSettings, make_jobs, run_job, run_job_batch
+
+    settings = SearchSettings(num_candidates=4, num_simulations=4, rollout_depth=3, max_decisions=8,
+                              success="survive")
+    policy = str(Path(__file__).resolve().parents[1] / "examples" / "cartpole_policy.py") + ":make_policy"
+    jobs = make_jobs("CartPole-v1", policy, range(3), env_kwargs={"max_episode_steps": 30}, settings=settings)
+    want = [_job_fields(run_job(j)) for j in jobs]
+    got = run_job_batch(jobs)
+    assert [_job_fields(o) for o in got] == want
+    assert "lockstep batch of 3 jobs" in "\n".join(got[0].log)
+    # a policy without sample_batch: one policy per job, still the same samples
+    random_jobs = make_jobs("CartPole-v1", "random", range(2), settings=settings)
+    assert [_job_fields(o) for o in run_job_batch(random_jobs)] == [_job_fields(run_job(j)) for j in random_jobs]
+
+
+def test_run_jobs_with_lockstep_batches_writes_the_same_dataset(tmp_path):
+    from conftest import shard_bytes
+
+    from sva_gym.parallel.jobs import SearchSettings, lockstep_batches, make_jobs
+    from sva_gym.parallel.run_dir import run_jobs
+
+    settings = SearchSettings(num_candidates=4, num_simulations=4, rollout_depth=3, max_decisions=6,
+                              success="survive")
+    policy = str(Path(__file__).resolve().parents[1] / "examples" / "cartpole_policy.py") + ":make_policy"
+    jobs = make_jobs("CartPole-v1", policy, range(5), env_kwargs={"max_episode_steps": 30}, settings=settings)
+    assert [len(b) for b in lockstep_batches(jobs, 2)] == [2, 2, 1]
+    ref = run_jobs(jobs, tmp_path / "ref", workers=0, progress=False)
+    inline = run_jobs(jobs, tmp_path / "inline", workers=0, progress=False, lockstep=2)
+    pool = run_jobs(jobs, tmp_path / "pool", workers=1, progress=False, lockstep=3)
+    assert ref.complete and inline.complete and pool.complete and ref.samples == pool.samples > 0
+    assert shard_bytes(tmp_path / "ref") == shard_bytes(tmp_path / "inline") == shard_bytes(tmp_path / "pool")
+    with pytest.raises(ValueError, match="lockstep"):
+        run_jobs(jobs, tmp_path / "bad", workers=0, progress=False, lockstep=0)

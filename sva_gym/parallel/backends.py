@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from sva_gym.parallel.jobs import JobOutput, JobSpec, run_job
+from sva_gym.parallel.jobs import JobOutput, JobSpec, lockstep_batches, run_job, run_job_batch
 
 __all__: list[str] = []
 
@@ -63,15 +63,20 @@ class _WorkerDied(Exception):
 
 
 def _run_inline(
-    jobs: list[JobSpec], *, progress_dir: str | None = None, **_: Any
+    jobs: list[JobSpec], *, progress_dir: str | None = None, lockstep: int = 1, **_: Any
 ) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
+    if lockstep > 1:
+        for batch in lockstep_batches(jobs, lockstep):
+            yield from run_job_batch(batch, progress_dir)
+        return
     for job in jobs:
         yield run_job(job, progress_dir)
 
 
 def _run_process_pool(
     jobs: list[JobSpec], *, workers: int, max_retries: int, pid_dir: str | None,
-    mp_context: str, log: Callable[[str], None], progress_dir: str | None = None, **_: Any,
+    mp_context: str, log: Callable[[str], None], progress_dir: str | None = None, lockstep: int = 1,
+    **_: Any,
 ) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -83,9 +88,12 @@ def _run_process_pool(
     attempts = {job.index: 0 for job in jobs}
     pending = list(jobs)
     while pending:
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
+        # one task per job, or per lockstep batch of jobs (one LockstepSearch in the worker)
+        units = [[job] for job in pending] if lockstep <= 1 else lockstep_batches(pending, lockstep)
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(units)), mp_context=ctx,
                                    initializer=_worker_init, initargs=(os.getpid(), pid_dir))
-        futures = {pool.submit(run_job, job, progress_dir): job for job in pending}
+        futures = {(pool.submit(run_job, unit[0], progress_dir) if lockstep <= 1
+                    else pool.submit(run_job_batch, unit, progress_dir)): unit for unit in units}
         pending = []
         broken = False
         try:
@@ -94,16 +102,22 @@ def _run_process_pool(
                 if not done:
                     yield None  # a tick: the driver refreshes its progress bar
                 for fut in done:
-                    job = futures.pop(fut)
+                    unit = futures.pop(fut)
                     try:
-                        yield fut.result()
+                        result = fut.result()
                     except BrokenProcessPool:
                         broken = True
-                        attempts[job.index] += 1
-                        if attempts[job.index] > max_retries:
-                            yield job, f"a worker died {attempts[job.index]} times running it"
-                        else:
-                            pending.append(job)
+                        for job in unit:
+                            attempts[job.index] += 1
+                            if attempts[job.index] > max_retries:
+                                yield job, f"a worker died {attempts[job.index]} times running it"
+                            else:
+                                pending.append(job)
+                        continue
+                    if lockstep <= 1:
+                        yield result
+                    else:
+                        yield from result
         except BaseException:
             _kill_pool(pool)
             raise

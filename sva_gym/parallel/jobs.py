@@ -35,6 +35,7 @@ __all__ = [
     "make_jobs",
     "preflight_job",
     "run_job",
+    "run_job_batch",
 ]
 
 def _whole(value: Any) -> bool:
@@ -391,3 +392,123 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
     out.wall_seconds = time.perf_counter() - t0
     out.cpu_seconds = time.process_time() - c0
     return out
+
+
+def _batch_key(job: JobSpec) -> tuple[Any, ...]:
+    """What the jobs of one lockstep batch share: env, its kwargs, task, policy, settings."""
+    return (job.env, json.dumps(job.env_kwargs, sort_keys=True), job.task, job.policy, job.settings)
+
+
+def lockstep_batches(jobs: Sequence[JobSpec], size: int) -> list[list[JobSpec]]:
+    """``jobs`` in batches of at most ``size`` consecutive jobs that share env, task, policy and
+    settings (each batch runs in one :func:`run_job_batch`).
+
+    >>> jobs = make_jobs("CartPole-v1", "random", range(5))
+    >>> [[j.index for j in b] for b in lockstep_batches(jobs, 2)]
+    [[0, 1], [2, 3], [4]]
+    """
+    out: list[list[JobSpec]] = []
+    for job in jobs:
+        if out and len(out[-1]) < size and _batch_key(out[-1][0]) == _batch_key(job):
+            out[-1].append(job)
+        else:
+            out.append([job])
+    return out
+
+
+def run_job_batch(jobs: Sequence[JobSpec], progress_dir: str | None = None) -> list[JobOutput]:
+    """Run several jobs' episodes together in one :class:`~sva_gym.search.lockstep.LockstepSearch`,
+    the policy requests of all their searches served by one batched call per round.
+
+    The jobs must share env, env kwargs, task, policy and settings (:func:`lockstep_batches`).
+    Each job's env is built as :func:`run_job` builds it. When the policy the factory makes has
+    ``sample_batch`` and ``new_stream`` (:class:`~sva_gym.protocols.BatchedPolicy`), one policy
+    object serves the batch and job ``j`` draws from ``new_stream(j.job_policy_seed())``: the
+    samples of :func:`run_job` for a factory whose policy is the same object whatever the global
+    random state it was built in, apart from its seeded stream (the library's noisy-expert and
+    learned-policy factories). Otherwise each job gets its own policy, seeded as
+    :func:`run_job` seeds it, and its requests are ``sample`` calls.
+
+    A job whose every root candidate failed, and every job of a batch in which anything
+    raised, is run again on its own by :func:`run_job`, so its status, error and log are what
+    :func:`run_job` reports. ``wall_seconds`` and ``cpu_seconds`` are the batch's, shared out
+    evenly; progress files are not written.
+    """
+    from sva_gym.data.dataset import ValueDataset
+    from sva_gym.parallel.factories import make_env, make_policy
+    from sva_gym.search.lockstep import LockstepSearch
+    from sva_gym.sim.rollout import Episode, success_fn
+
+    jobs = list(jobs)
+    if len(jobs) == 1:
+        return [run_job(jobs[0], progress_dir)]
+    if len({_batch_key(j) for j in jobs}) > 1:
+        raise ValueError("a lockstep batch holds jobs of one env, task, policy and settings "
+                         "(see lockstep_batches)")
+    t0, c0 = time.perf_counter(), time.process_time()
+    s = jobs[0].settings
+    try:
+        envs, policies = [], []
+        shared = False
+        for job in jobs:
+            _seed_globals(job.job_policy_seed())
+            envs.append(make_env(job.env, job.env_kwargs))
+            if not shared:
+                policies.append(make_policy(job.policy, envs[-1]))
+                first = policies[0]
+                shared = callable(getattr(first, "sample_batch", None)) and callable(
+                    getattr(first, "new_stream", None))
+        search = LockstepSearch(envs, policies[0] if shared else policies,
+                                seeds=[j.job_policy_seed() for j in jobs],
+                                dataset=[ValueDataset() for _ in jobs], config=s, task=jobs[0].task)
+        for w, job in zip(search.wrappers, jobs, strict=True):
+            w.episode = job.index - 1  # reset() makes it job.index
+            w.reset(seed=job.seed)
+        eps = [Episode(j.seed, False, 0.0, 0, 0, False, False, {"info_success": False}) for j in jobs]
+        live, again = set(range(len(jobs))), set()
+        while True:
+            live = {k for k in live if not (eps[k].terminated or eps[k].truncated)
+                    and (s.max_decisions is None or eps[k].decisions < s.max_decisions)}
+            if not live:
+                break
+            results = search.search(live, errors="return")
+            for k in sorted(live):
+                r = results[k]
+                if isinstance(r, EnvError):  # run_job reports it (and checks the action space)
+                    again.add(k)
+                    live.discard(k)
+                    continue
+                _, rew, eps[k].terminated, eps[k].truncated, info = search.wrappers[k].step(r.action)
+                ep = eps[k]
+                ep.episode_return += rew
+                ep.length += info["chunk_steps"]
+                ep.decisions += 1
+                ep.extra["info_success"] = ep.extra["info_success"] or info["chunk_success"]
+    except Exception:  # noqa: BLE001 - every job again on its own: run_job reports what failed
+        return [run_job(job, progress_dir) for job in jobs]
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    st = search.stats
+    outs = []
+    for k, (job, w, ep) in enumerate(zip(jobs, search.wrappers, eps, strict=True)):
+        if k in again:
+            outs.append(run_job(job, progress_dir))
+            continue
+        ep.success = bool(success_fn(s.success)(ep))
+        episode = {"seed": job.seed, "success": ep.success, "return": ep.episode_return,
+                   "length": ep.length, "decisions": ep.decisions, "terminated": ep.terminated,
+                   "truncated": ep.truncated}
+        log = [f"{job.name}: env={job.env} kwargs={json.dumps(job.env_kwargs, sort_keys=True)} "
+               f"task={job.task} seed={job.seed} policy={job.policy} "
+               f"policy_seed={job.job_policy_seed()} pid={os.getpid()}",
+               f"lockstep batch of {len(jobs)} jobs ({', '.join(j.name for j in jobs)}), "
+               f"{'one batched policy' if shared else 'one policy per job'}: {st.rounds} rounds, "
+               f"{st.policy_calls} policy calls for {st.policy_items} requests, "
+               f"{st.policy_seconds:.3f} s in the policy, {st.search_seconds:.3f} s searching",
+               f"episode: {json.dumps(episode)}; {len(w.dataset)} samples"]
+        ws = w.stats
+        log.append(f"stats: {ws.env_steps} search env steps, {ws.policy_calls} policy requests, "
+                   f"env {ws.step_seconds:.3f} s, {ws.failed_branches} failed branches {ws.failure_reasons}")
+        outs.append(JobOutput(job.index, "ok", samples=list(w.dataset), info=w.dataset.info, episode=episode,
+                              stats=ws.as_dict(), log=log, wall_seconds=wall / len(jobs),
+                              cpu_seconds=cpu / len(jobs), pid=os.getpid()))
+    return outs

@@ -333,6 +333,7 @@ def run_jobs(
     mp_context: str = "forkserver",
     config: dict[str, Any] | None = None,
     echo: Callable[[str], None] | None = None,
+    lockstep: int = 1,
 ) -> RunSummary:
     """Run ``jobs`` into the dataset directory ``out``, resuming what an earlier run left.
 
@@ -348,6 +349,12 @@ def run_jobs(
         mp_context: the multiprocessing start method of the process pool.
         config: extra settings written into ``config.json`` (not compared on resume).
         echo: where messages go (default: print).
+        lockstep: with ``K > 1``, each worker task runs up to K consecutive jobs of one env,
+            task, policy and settings together in one
+            :class:`~sva_gym.search.lockstep.LockstepSearch`, their policy calls batched
+            (:func:`~sva_gym.parallel.jobs.run_job_batch` says when the samples are exactly
+            those of separate jobs). The process pool and the in-process run (``workers=0``)
+            support it, Ray does not yet.
 
     Returns:
         A :class:`RunSummary`. Jobs that raised are listed in ``failed`` (their logs
@@ -377,6 +384,11 @@ def run_jobs(
         raise ValueError(f"max_retries must be >= 0, got {max_retries}")
     if backend not in ("process", "ray"):
         raise ValueError(f"unknown backend {backend!r}; expected one of 'process', 'ray'")
+    if isinstance(lockstep, bool) or not isinstance(lockstep, int) or lockstep < 1:
+        raise ValueError(f"lockstep must be a whole number >= 1, got {lockstep!r}")
+    if lockstep > 1 and backend == "ray" and workers > 0:
+        raise ValueError("lockstep batches run on the process pool or in this process (workers=0); "
+                         "the Ray backend runs one job per task")
     root = Path(out)
     # every check that can fail on bad input runs before anything under ``out`` is created
     _check_out(root)
@@ -388,7 +400,9 @@ def run_jobs(
     run.lock()
     t_start = time.perf_counter()
     try:
-        legacy = run.check_config(jobs, {"backend": backend, "workers": workers, **(config or {})})
+        legacy = run.check_config(jobs, {"backend": backend, "workers": workers,
+                                        **({"lockstep": lockstep} if lockstep > 1 else {}),
+                                        **(config or {})})
         run.clean_partial(jobs, legacy=legacy)
         records = {j.index: run.read_record(j.index) for j in jobs}
         done = {i for i, r in records.items() if r is not None and r.get("status") in FINISHED}
@@ -421,7 +435,7 @@ def run_jobs(
         stream = BACKENDS[kind](
             pending, workers=max(workers, 1), max_retries=max_retries, address=address,
             pid_dir=str(run.root / "workers"), mp_context=mp_context,
-            progress_dir=str(progress_dir), log=say,
+            progress_dir=str(progress_dir), log=say, lockstep=lockstep,
         )
         t_session = time.perf_counter()
         try:

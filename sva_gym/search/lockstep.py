@@ -239,21 +239,30 @@ class LockstepSearch:
         results = self.search()
         return [None if r is None else (r, w.step(r.action)) for w, r in zip(self.wrappers, results, strict=True)]
 
-    def search(self) -> list[SearchResult | None]:
+    def search(self, envs: Iterable[int] | None = None, *, errors: str = "raise") -> list[Any]:
         """Plan from every live env's current state at once; each env is left exactly as it was.
 
-        Returns one result per env, ``None`` for an env that was not reset or whose episode
-        has ended.
+        Returns one result per env, ``None`` for an env that was not reset, whose episode has
+        ended, or that is not in ``envs`` (the indices to search; default: all).
+
+        Args:
+            envs: the envs to search (``None``: every live one).
+            errors: ``"raise"``, or ``"return"``: an env whose every root candidate failed gets
+                its :class:`~sva_gym.EnvError` in its place among the results.
 
         Raises:
-            EnvError: every root candidate of some env failed (the other envs' results are kept:
-                their samples are in their datasets and their wrappers' ``_last``).
+            EnvError: with ``errors="raise"``, every root candidate of some env failed (the other
+                envs' searches are kept: their samples are in their datasets).
         """
-        live = [k for k, w in enumerate(self.wrappers) if w._obs is not None and not w._done]
+        if errors not in ("raise", "return"):
+            raise ValueError(f"unknown errors {errors!r}; expected one of 'raise', 'return'")
+        which = range(len(self.wrappers)) if envs is None else sorted({int(k) for k in envs})
+        live = [k for k in which if self.wrappers[k]._obs is not None and not self.wrappers[k]._done]
         out = self._search(live)
-        for r in out:
-            if isinstance(r, BaseException):
-                raise r
+        if errors == "raise":
+            for r in out:
+                if isinstance(r, BaseException):
+                    raise r
         return out
 
     def collect(self, seeds: Iterable[int], *, max_decisions: int | None = None,
