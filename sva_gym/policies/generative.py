@@ -66,17 +66,20 @@ class NoiseChunkPolicy:
             ``torch.no_grad()``.
         noise_shape: shape of one candidate's noise, e.g. ``(H, action_dim)``.
         seed: seed of the adapter's ``torch.Generator`` (``None``: a random seed).
-        device: device of the observation and noise tensors.
+        device: device of the observation and noise tensors (``None``: ``"cuda"`` when a GPU is
+            available, else ``"cpu"``; ``fn`` must run there).
         dtype: their floating dtype (default ``torch.float32``).
     """
 
     def __init__(self, fn: Callable[[Any, Any], Any], *, noise_shape: tuple[int, ...],
-                 seed: int | None = None, device: Any = "cpu", dtype: Any = None):
+                 seed: int | None = None, device: Any = None, dtype: Any = None):
         if not callable(fn):
             raise TypeError(f"fn must be a callable (obs_batch, noise) -> chunks, got {type(fn).__name__}")
         self.torch = import_torch()
         self.fn = fn
         self.noise_shape = _as_shape("noise_shape", noise_shape)
+        if device is None:
+            device = "cuda" if self.torch.cuda.is_available() else "cpu"
         self.device = self.torch.device(device)
         self.dtype = self.torch.float32 if dtype is None else dtype
         self.seed(seed)
