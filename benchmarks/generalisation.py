@@ -3,7 +3,8 @@
     python benchmarks/generalisation.py --split held-out --jobs 2 --out runs/gen-held-out \
         --json benchmarks/results/generalisation.json [--policies noisy-expert,ppo] [--tasks ...]
 
-Runs (or resumes: finished cells are kept) ``sva bench generalisation`` into ``--out``, then
+Runs (or resumes: finished cells are kept) ``sva bench generalisation`` into ``--out``
+(``--finished``: runs nothing and records the cells already there), then
 writes the record: per split, one row per cell (base, SVA, no-MCTS and oracle success and
 return, SVA minus each with its paired 95% interval, the Q-model's ranking accuracy on
 held-back searched states, and what validation kept), and the mean over the success cells.
@@ -20,7 +21,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _record  # noqa: E402
 
-from sva_gym.suites.generalisation import GenSettings, run_generalisation  # noqa: E402
+from sva_gym.suites.generalisation import (  # noqa: E402
+    GenSettings,
+    cells,
+    run_generalisation,
+    summarise,
+)
 
 
 def main(argv: list[str]) -> None:
@@ -31,21 +37,30 @@ def main(argv: list[str]) -> None:
     p.add_argument("--jobs", type=int, default=1)
     p.add_argument("--tasks", help="comma-separated subset of tasks")
     p.add_argument("--policies", help="comma-separated subset of policy kinds")
+    p.add_argument("--finished", action="store_true",
+                   help="run nothing: record the cells of the split already finished in --out")
     args = p.parse_args(argv)
     date = _record.utc_now()
     settings = GenSettings()
-    summary = run_generalisation(
-        args.split, args.out, settings=settings, jobs=args.jobs,
-        tasks=args.tasks.split(",") if args.tasks else None,
-        policies=args.policies.split(",") if args.policies else None)
-    cells = []
+    tasks = args.tasks.split(",") if args.tasks else None
+    policies = args.policies.split(",") if args.policies else None
+    if args.finished:
+        done = [json.loads(path.read_text()) for t, k in cells(args.split, tasks, policies)
+                if (path := Path(args.out) / f"{t}__{k}.json").exists()]
+        if not done:
+            sys.exit(f"no finished cell of split {args.split!r} in {args.out}")
+        summary = summarise(done)
+    else:
+        summary = run_generalisation(args.split, args.out, settings=settings, jobs=args.jobs,
+                                     tasks=tasks, policies=policies)
+    rows = []
     for row in summary["cells"]:
         cell = json.loads((Path(args.out) / f"{row['task']}__{row['policy']}.json").read_text())
         v = cell.get("validation", {})
         row = {**row, "kept": v.get("sva", {}).get("chosen"),
                "no_mcts_kept": v.get("no-mcts", {}).get("chosen")}
-        cells.append(row)
-    for r in cells:
+        rows.append(row)
+    for r in rows:
         print(f"{r['task']:<26} {r['policy']:<13} base {r['base_success']:.2f} sva "
               f"{r['sva_success']:.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}] return "
               f"{r['base_return']:.1f} -> {r['sva_return']:.1f}  kept {r['kept']}")
@@ -56,7 +71,7 @@ def main(argv: list[str]) -> None:
         tables = dict(old.get("tables", {}))
         tables[args.split] = {"command": _record.command(__file__, argv), "date": date,
                               "commit": _record.record("x", __file__, argv, date, {})["commit"],
-                              "cells": cells, "mean": summary["mean"],
+                              "cells": rows, "mean": summary["mean"],
                               "below_base": summary["below_base"]}
         rec = _record.record("generalisation", __file__, argv, date, tables,
                              settings={k: (list(v) if isinstance(v, tuple) else v)

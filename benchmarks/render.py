@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _generalisation_md import section as generalisation_section  # noqa: E402
 from _record import md_table  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -30,6 +31,7 @@ PACKAGES = {  # the versions each benchmark's provenance line names
     "transformer_latency": ("torch", "transformers", "peft"),
     "metaworld": ("numpy", "torch", "gymnasium", "mujoco", "metaworld"),
     "batched_search": ("numpy", "gymnasium", "mujoco", "metaworld"),
+    "generalisation": ("numpy", "torch", "gymnasium", "mujoco", "metaworld", "stable-baselines3"),
 }
 ARMS = {  # one sentence per arm of the Meta-World tables
     "base": "the frozen policy's single sample at every decision.",
@@ -531,6 +533,9 @@ def page(recs: dict[str, dict[str, Any]]) -> str:
                   "(6 layers, d = 384).", "",
                   *terms([(f"`{k}`", v + ".") for k, v in LATENCY_NAMES.items()]),
                   *transformer_latency(recs["transformer_latency"])[2:]]
+    if "generalisation" in recs:
+        lines += ["## Generalisation: tasks and policies never tuned on", "",
+                  *generalisation_section(recs["generalisation"], provenance)]
     lines += ["## Meta-World suite", "", *metaworld(recs["metaworld"])]
     while lines and lines[-1] == "":
         lines.pop()

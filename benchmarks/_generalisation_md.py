@@ -1,0 +1,73 @@
+"""The generalisation section of BENCHMARKS.md (``benchmarks/render.py`` calls :func:`section`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from _record import md_table
+
+COLUMNS = [("task", "task", ""), ("policy", "policy", ""), ("base", "base", "r"),
+           ("sva", "sva", "r"), ("sva minus base, 95% CI", "d", "r"), ("no-mcts", "nm", "r"),
+           ("oracle", "or", "r"), ("ranking", "acc", "r"), ("validation kept", "kept", "")]
+
+
+def _rate(row: dict[str, Any], arm: str, rule: str) -> str:
+    if f"{arm}_success" not in row:
+        return "-"
+    if rule == "return":
+        return f"{row[f'{arm}_return']:.1f}"
+    return f"{row[f'{arm}_success']:.2f}"
+
+
+def _rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for r in cells:
+        rule = r["rule"]
+        if rule == "return":
+            d = f"{r['base_rdiff']:+.1f} [{r['base_rlow']:+.1f}, {r['base_rhigh']:+.1f}]"
+        else:
+            d = f"{r['base_diff']:+.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}]"
+        out.append({"task": r["task"].removesuffix("-v3"), "policy": r["policy"],
+                    "base": _rate(r, "base", rule), "sva": _rate(r, "sva", rule), "d": d,
+                    "nm": _rate(r, "no-mcts", rule), "or": _rate(r, "oracle", rule),
+                    "acc": "-" if r["ranking_accuracy"] is None else f"{r['ranking_accuracy']:.2f}",
+                    "kept": r.get("kept") or "-"})
+    return out
+
+
+def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[str]:
+    """The split tables of the generalisation record (held-out first)."""
+    s = rec["settings"]
+    lines = [
+        "`sva bench generalisation` runs the library's defaults, nothing chosen per cell, on "
+        "(task, policy) cells split once into tuning and held-out cells before any run "
+        "(`sva_gym.suites.generalisation`): Meta-World tasks outside the `metaworld` suite with "
+        f"the scripted expert plus per-chunk Gaussian noise (sigma {s['expert_sigma']}, "
+        f"{s['chunk']}-step chunks; `noisy-expert`) and two policies behaviour-cloned from "
+        f"{s['bc_episodes']} clean scripted episodes (`bc-gaussian`, `bc-diffusion`), and "
+        f"Gymnasium MuJoCo tasks with a PPO agent trained for {s['ppo_steps']:,} steps (`ppo`). "
+        f"Each cell searches {len(s['search_seeds'])} episodes ({s['num_candidates']} "
+        f"candidates, {s['num_simulations']} simulations, depth {s['rollout_depth']}, "
+        f"{s['horizon']}-step episodes), fits the default `QModel`, lets "
+        f"`BestOfNPolicy.validate` choose the safe rule's margin or the policy alone on "
+        f"{len(s['val_seeds'])} validation seeds, and plays N = {s['n']} on "
+        f"{len(s['eval_seeds'])} evaluation seeds. **base**, **sva**, **no-mcts**, **oracle**: "
+        "success (mean return for the return-based tasks, Hopper and Reacher); the interval is "
+        "a paired bootstrap over the evaluation seeds; **ranking**: the Q-model's pairwise "
+        "accuracy on its held-back searched states (0.5 = chance); **validation kept**: the "
+        "option `validate` kept for SVA. The cells ran with `OMP_NUM_THREADS=1 sva bench "
+        "generalisation --split SPLIT --jobs 2 --out DIR` (finished cells are kept when it is "
+        "rerun); the command under each table wrote the record from them.", ""]
+    for split in ("held-out", "tuning"):
+        t = rec["tables"].get(split)
+        if not t:
+            continue
+        m = t["mean"]
+        mean = ", ".join(f"{k.replace('_', ' ')} {v:+.3f}" for k, v in m.items()) or "-"
+        below = ", ".join(t["below_base"]) or "none"
+        lines += [f"{heading} {split} cells ({len(t['cells'])})", "",
+                  *provenance(rec, t),
+                  *md_table(COLUMNS, _rows(t["cells"])), "",
+                  f"Mean over the success cells: {mean}. Cells whose interval lies below base: "
+                  f"{below}.", ""]
+    return lines
