@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -115,11 +115,20 @@ def success_in(info: dict[str, Any]) -> bool:
 
 
 def finite_obs(obs: Any) -> bool:
-    """False when a numeric observation (array, or dict/tuple of arrays) holds NaN or inf."""
+    """False when a numeric observation (array, or dict/mapping/tuple of arrays) holds NaN or inf.
+
+    A mapping's entries that are not computed yet (its ``lazy_layout()``, the protocol of
+    :class:`~sva_gym.data.obs.LazyObs` and of camera observations, whose image renders on
+    first read) are skipped, not computed: checking an observation never renders a frame.
+    """
     if isinstance(obs, np.ndarray):
         return obs.dtype.kind not in "fc" or math.isfinite(np.add.reduce(obs, None))
     if isinstance(obs, dict):
         return all(finite_obs(v) for v in obs.values())
+    if isinstance(obs, Mapping):
+        layout = getattr(obs, "lazy_layout", None)
+        pending = layout() if callable(layout) else ()
+        return all(finite_obs(obs[k]) for k in obs if k not in pending)
     if isinstance(obs, tuple | list):
         return all(finite_obs(v) for v in obs)
     if isinstance(obs, float | np.floating):
