@@ -511,7 +511,8 @@ class ImageQModel(Scorer):
         Args:
             obs: a dict observation with the image (and the state) it was fitted on.
             candidates: ``[N, *action_shape]``, ``N >= 1``.
-            instruction, history: accepted for :class:`~sva_gym.BestOfNPolicy` and unused.
+            instruction: accepted for :class:`~sva_gym.BestOfNPolicy` and unused.
+            history: accepted for :class:`~sva_gym.BestOfNPolicy` and unused.
         """
         h = self.predict_heads(obs, candidates)
         return h.mean(0), h.std(0)
