@@ -31,6 +31,7 @@ PACKAGES = {  # the versions each benchmark's provenance line names
     "transformer_latency": ("torch", "transformers", "peft"),
     "metaworld": ("numpy", "torch", "gymnasium", "mujoco", "metaworld"),
     "batched_search": ("numpy", "gymnasium", "mujoco", "metaworld"),
+    "image_qmodel": ("numpy", "torch", "mujoco", "metaworld"),
     "generalisation": ("numpy", "torch", "gymnasium", "mujoco", "metaworld", "stable-baselines3"),
 }
 ARMS = {  # one sentence per arm of the Meta-World tables
@@ -304,20 +305,6 @@ def _pool_provenance(rec: dict[str, Any], t: dict[str, Any]) -> list[str]:
             + "; each run's command, date, commit and settings are in the per-run table.", ""]
 
 
-def _unlike(r: dict[str, Any], profile: str) -> str:
-    u = r.get(f"settings_unlike_{profile}", {})
-    bits = [f"{k}={json.dumps(v)}" for k, v in u.items()
-            if k not in ("arms_without", "arms_with", "not_recorded")]
-    if u.get("arms_without"):
-        bits.append("without " + ", ".join(u["arms_without"]) + (
-            f" (re-run: {r['rerun']})" if r.get("rerun") else ""))
-    if u.get("arms_with"):
-        bits.append("with " + ", ".join(u["arms_with"]))
-    if u.get("not_recorded"):
-        bits.append("settings added later: " + ", ".join(u["not_recorded"]))
-    return "; ".join(bits) or "none"
-
-
 def _ordinal(n: int) -> str:
     return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
 
@@ -392,39 +379,15 @@ def metaworld(rec: dict[str, Any], heading: str = "###") -> list[str]:
             f"{runs[name]['held_out_seeds']}. Pooled with:", "",
             *_pool_provenance(rec, d)[:2],
             *md_table(MW_ARM_COLUMNS, _arm_rows(d["arms"]["rows"])), ""]
-    for key, title in (("held_out", "held-out runs on fresh seeds, pooled"),
-                       ("confirmation", "confirmation runs (fixed with their analysis before "
-                                        "they ran), pooled")):
+    for key, title in (("held_out", "held-out runs on fresh seeds, pooled"),):
         x = t[key]
         n_ep = next(r["episodes"] for r in x["arms"]["rows"] if r["arm"] == "sva")
         out += [f"{heading} {len(x['runs'])} {title}: {n_ep} episodes per arm", "",
                 *_pool_provenance(rec, x),
                 *md_table(MW_ARM_COLUMNS, _arm_rows(x["arms"]["rows"])), ""]
-    held = [runs[n] for n in t["held_out"]["runs"]]
-    arms = list(held[-1]["successes"])
-    cols = [("run", "run", ""), ("profile", "profile", ""), ("ran (UTC)", "date", ""),
-            ("commit", "commit", ""),
-            ("wall s", "wall_seconds", ".0f"), ("held out", "held_out_seeds", "")] + [
-        (a, a, ".2f") for a in arms] + [(f"settings unlike `{profile}`", "unlike", "")]
-    rows = [{**r, "run": r["run"].removeprefix("metaworld-quick-"),
-             "date": r["date"].removesuffix(" UTC"), **{
-        a: r["successes"][a] / (r["episodes"] if isinstance(r["episodes"], int)
-                                else r["episodes"][a])
-        for a in arms if a in r["successes"]}, "unlike": _unlike(r, profile)} for r in held]
-    names = sorted({r["profile"] for r in held} - {profile})
-    renamed = [f"`{n}`, the profile name in {sum(r['profile'] == n for r in held)} runs' "
-               f"commands, was `{profile}` with `"
-               + ", ".join(f"{k}={json.dumps(v)}" for k, v in _common_unlike(
-                   rec, [r["run"] for r in held if r["profile"] == n]).items()) + "` then"
-               for n in names]
-    rr = rec["reruns"]
-    out += [f"{heading} Each held-out run", "",
-            "    " + rec["run_command"], "",
-            "Success per arm; each run searched the first 12 of its 20 seeds and held out the "
-            f"last 8. The last column lists every recorded setting unlike today's `{profile}`."
-            + "".join(f" {x}." for x in renamed) + " A re-run "
-            f"({rr['date']}, commit {rr['commit']}, `{rr['command']}`) is {rr['what']}.", "",
-            *md_table(cols, rows), ""]
+    out += [f"The record (`benchmarks/results/metaworld.json`) also holds each run's command, "
+            "date, commit, settings and success per arm, and a pool of "
+            f"{len(t['confirmation']['runs'])} confirmation runs.", ""]
     sc = t["held_out"]["scale"]
     out += [f"{heading} Test-time scaling over the {sc['runs']} held-out runs", "",
             "Each scorer chooses among N of the policy's candidates at every decision, one "
@@ -533,6 +496,20 @@ def page(recs: dict[str, dict[str, Any]]) -> str:
                   "(6 layers, d = 384).", "",
                   *terms([(f"`{k}`", v + ".") for k, v in LATENCY_NAMES.items()]),
                   *transformer_latency(recs["transformer_latency"])[2:]]
+    if "image_qmodel" in recs:
+        r = recs["image_qmodel"]
+        b = r["tables"]["bytes"]
+        lines += ["### The image Q-model (`ImageQModel`, pixels)", "",
+                  f"The default small CNN on {b['size']} x {b['size']} camera frames of "
+                  f"Meta-World {b['task']} plus the 39-d state, 4-d actions in 5-step chunks; one "
+                  "`predict` call encodes the frame once and scores N candidates, one CPU "
+                  "thread, median of the calls timed, the frame already drawn.", "",
+                  *provenance(r), *md_table([("N", "n", "d"), ("ms per predict", "ms", ".2f")],
+                                            r["tables"]["latency"]["rows"]), "",
+                  f"Bytes per sample ({b['samples']} searched samples): {b['memory']:,.0f} in "
+                  f"memory (`ValueDataset.bytes_per_sample`, the frame as PNG), "
+                  f"{b['disk']:,.0f} on disk (the Parquet files also share a state's frame "
+                  f"between its candidates), against {b['raw_image']:,} for one raw frame.", ""]
     if "generalisation" in recs:
         lines += ["## Generalisation: tasks and policies never tuned on", "",
                   *generalisation_section(recs["generalisation"], provenance)]
