@@ -39,14 +39,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sva_gym.data.dataset import DatasetInfo, ValueDataset
+from sva_gym.data.dataset import ValueDataset
 from sva_gym.errors import EnvError, PolicyError
 from sva_gym.protocols import check_policy, log_prob_batch, sample_batch
-from sva_gym.search.callbacks import EnvCallbacks, log_prob_prior, unique_candidates
+from sva_gym.search.callbacks import log_prob_prior, unique_candidates
 from sva_gym.search.config import SearchConfig
 from sva_gym.search.mcts import BranchFailed, Transition, backup, select_child
 from sva_gym.search.tree import Tree
-from sva_gym.search.wrapper import SearchResult, SearchWrapper
+from sva_gym.search.wrapper import SearchResult, SearchRun, SearchWrapper
 from sva_gym.sim.rollout import (
     Episode,
     SuccessFn,
@@ -58,7 +58,6 @@ from sva_gym.sim.rollout import (
     step_raised,
     success_fn,
 )
-from sva_gym.sim.snapshots import restore, snapshot
 
 __all__ = ["LockstepSearch", "LockstepStats"]
 
@@ -106,9 +105,9 @@ class _Flight:
 class _Run:
     """One tree's search inside a lockstep round."""
 
-    def __init__(self, k: int, w: SearchWrapper, tree: Tree, cb: EnvCallbacks, root: Any,
-                 before: np.ndarray):
-        self.k, self.w, self.tree, self.cb, self.root, self.before = k, w, tree, cb, root, before
+    def __init__(self, k: int, w: SearchWrapper, search: SearchRun):
+        self.k, self.w, self.search = k, w, search
+        self.tree, self.cb, self.root = search.tree, search.callbacks, search.root
         self.flights: list[_Flight] = []
         self.started = 0  # simulations launched (less the ones that collided)
         self.stopped = False  # every root edge failed
@@ -257,7 +256,7 @@ class LockstepSearch:
         if errors not in ("raise", "return"):
             raise ValueError(f"unknown errors {errors!r}; expected one of 'raise', 'return'")
         which = range(len(self.wrappers)) if envs is None else sorted({int(k) for k in envs})
-        live = [k for k in which if self.wrappers[k]._obs is not None and not self.wrappers[k]._done]
+        live = [k for k in which if self.wrappers[k].in_episode]
         out = self._search(live)
         if errors == "raise":
             for r in out:
@@ -339,10 +338,7 @@ class LockstepSearch:
                 for f in run.flights:
                     if f.gen is not None:
                         f.gen.close()
-                w = run.w
-                t0 = time.perf_counter()
-                restore(w.env, run.root, adapter=w._adapter)
-                w.stats.restore_seconds += time.perf_counter() - t0
+                run.w.restore_state(run.root)
         for run in runs:
             try:
                 out[run.k] = self._finish(run, t_start)
@@ -359,61 +355,17 @@ class LockstepSearch:
         return out
 
     def _begin(self, k: int) -> _Run:
-        """What ``SearchWrapper.search`` does before ``run_mcts``: the root snapshot, the tree,
-        the env-backed callbacks."""
+        """The first half of the env's search (:meth:`SearchWrapper.begin_search`)."""
         w = self.wrappers[k]
-        if w.verify_restore and not w._restore_verified:
-            w._check_replay()
-        t0 = time.perf_counter()
-        root = snapshot(w.env, adapter=w._adapter)
-        w.stats.snapshot_seconds += time.perf_counter() - t0
-        tree = w._tree
-        if tree is None:
-            tree = Tree.empty(w.num_candidates, capacity=w.num_simulations + 1)
-            tree.add_node(root, w._obs)
-        else:
-            tree.states[Tree.ROOT_INDEX] = root
-        before = tree.visits[: tree.num_nodes].copy()
-        cb = EnvCallbacks(
-            w.env, w.policy, stats=w.stats, adapter=w._adapter, gamma=w.gamma,
-            action_shape=w.action_shape, num_candidates=w.num_candidates,
-            rollout_depth=w.rollout_depth, prior=w.prior, on_env_error=w.on_env_error,
-            probe=w._probe)
-        cb.at = root
-        return _Run(k, w, tree, cb, root, before)
+        sr = w.begin_search()
+        return _Run(k, w, sr)
 
     def _finish(self, run: _Run, t_start: float) -> SearchResult:
-        """What ``SearchWrapper.search`` does after ``run_mcts``: the chosen root candidate,
-        the samples, the kept tree."""
-        w, tree = run.w, run.tree
-        summary = tree.summary()
-        ok = ~tree.failed[Tree.ROOT_INDEX, : len(summary["q_values"])]
-        if not ok.any():
-            w._tree = None
-            reasons = sorted({r for n, _, r in tree.failures if n == Tree.ROOT_INDEX})
-            raise EnvError(f"env {run.k}: every root candidate failed in the env "
-                           f"({len(summary['q_values'])} candidates): " + "; ".join(reasons))
-        if w.action_selection == "visits":
-            key = np.lexsort((-np.arange(len(summary["q_values"])), summary["q_values"],
-                              summary["visit_counts"], ok))
-        else:
-            visited = summary["visit_counts"] > 0
-            q = np.where(visited, summary["q_values"], -np.inf)
-            key = np.lexsort((-np.arange(len(q)), summary["visit_counts"], q, ok))
-        index = int(key[-1])
-        samples = w._samples(tree, run.before)
-        if w.dataset is not None and samples:
-            if w.dataset.info is None:
-                w.dataset.info = DatasetInfo(tuple(np.shape(w._obs)), tuple(samples[0].action.shape), w.discrete_n)
-            w.dataset.extend(samples)
-        w._tree = tree
-        result = SearchResult(action=tree.candidates[Tree.ROOT_INDEX][index], index=index,
-                              candidates=tree.candidates[Tree.ROOT_INDEX], tree=tree, samples=samples,
-                              **summary)
-        w._last = result
-        w.stats.searches += 1
-        w.stats.search_seconds += time.perf_counter() - t_start
-        return result
+        """The second half (:meth:`SearchWrapper.finish_search`), naming the env on failure."""
+        try:
+            return run.w.finish_search(run.search)
+        except EnvError as exc:
+            raise EnvError(f"env {run.k}: {exc}") from exc
 
     # ------------------------------------------------------------------ the scheduler
 
@@ -506,14 +458,10 @@ class LockstepSearch:
         if h is f:
             return
         if h is not None:
-            t0 = time.perf_counter()
-            h.saved = snapshot(w.env, adapter=w._adapter)
-            w.stats.snapshot_seconds += time.perf_counter() - t0
+            h.saved = w.snapshot_state()
             run.holder = None
         if f.saved is not None:
-            t0 = time.perf_counter()
-            restore(w.env, f.saved, adapter=w._adapter)
-            w.stats.restore_seconds += time.perf_counter() - t0
+            w.restore_state(f.saved)
             f.saved = None
             run.cb.at = None
 
@@ -638,9 +586,7 @@ class LockstepSearch:
         nd, clock, isfinite = len(shape), time.perf_counter, math.isfinite
         self._take(run, f)
         if cb.at is not state:
-            t0 = clock()
-            restore(env, state, adapter=w._adapter)
-            st.restore_seconds += clock() - t0
+            w.restore_state(state)
         cb.at = None
         g, disc, ended = 0.0, 1.0, False
         step_t = [0.0]

@@ -33,9 +33,9 @@ from sva_gym.sim.rollout import (
     instability_probe,
     success_fn,
 )
-from sva_gym.sim.snapshots import find_adapter, replay_check, restore, snapshot
+from sva_gym.sim.snapshots import Snapshot, find_adapter, replay_check, restore, snapshot
 
-__all__ = ["SearchResult", "SearchStats", "SearchWrapper", "collect", "unique_candidates"]
+__all__ = ["SearchResult", "SearchRun", "SearchStats", "SearchWrapper", "collect", "unique_candidates"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,19 @@ class SearchResult:
     priors: np.ndarray
     tree: Tree = field(repr=False)
     samples: list[Sample] = field(repr=False, default_factory=list)
+
+
+@dataclass
+class SearchRun:
+    """One search between :meth:`SearchWrapper.begin_search` and
+    :meth:`SearchWrapper.finish_search`: its tree, env callbacks, root snapshot, the tree's
+    visit counts before it (samples are the edges it visited), and when it started."""
+
+    tree: Tree
+    callbacks: EnvCallbacks
+    root: Snapshot
+    before: np.ndarray
+    t_start: float
 
 
 @dataclass
@@ -295,6 +308,46 @@ class SearchWrapper(gym.Wrapper):
 
     def search(self) -> SearchResult:
         """Plan from the current state; the env is left exactly as it was."""
+        run = self.begin_search()
+        try:
+            run_mcts(
+                run.tree, run.callbacks, num_simulations=self.num_simulations,
+                c_puct=self.c_puct, normalize_q=self.normalize_q,
+                horizon=self.rollout_depth + 1 if self.rollout_horizon == "root" else None,
+                backup=self.backup, unvisited_q=self.unvisited_q,
+            )
+        finally:
+            self.restore_state(run.root)
+        return self.finish_search(run)
+
+    @property
+    def in_episode(self) -> bool:
+        """Whether an episode is running: reset, and not yet terminated or truncated."""
+        return self._obs is not None and not self._done
+
+    @property
+    def adapter(self) -> Any:
+        """The snapshot adapter of the env (``sva_gym.find_adapter``)."""
+        return self._adapter
+
+    def snapshot_state(self) -> Snapshot:
+        """A snapshot of the env now, timed into ``stats.snapshot_seconds``."""
+        t0 = time.perf_counter()
+        snap = snapshot(self.env, adapter=self._adapter)
+        self.stats.snapshot_seconds += time.perf_counter() - t0
+        return snap
+
+    def restore_state(self, state: Snapshot) -> None:
+        """Put the env back into ``state``, timed into ``stats.restore_seconds``."""
+        t0 = time.perf_counter()
+        restore(self.env, state, adapter=self._adapter)
+        self.stats.restore_seconds += time.perf_counter() - t0
+
+    def begin_search(self) -> SearchRun:
+        """The first half of :meth:`search`: the checks, the root snapshot, the tree (the kept
+        subtree, or a new one) and the env-backed callbacks, for a caller that runs the
+        simulations itself (:class:`~sva_gym.search.lockstep.LockstepSearch`). End it with
+        :meth:`finish_search`, after restoring ``run.root``."""
         if self._obs is None:
             raise RuntimeError("call reset() before search()")
         if self._done:
@@ -302,9 +355,7 @@ class SearchWrapper(gym.Wrapper):
         if self.verify_restore and not self._restore_verified:
             self._check_replay()
         t_start = time.perf_counter()
-        t0 = time.perf_counter()
-        root = snapshot(self.env, adapter=self._adapter)
-        self.stats.snapshot_seconds += time.perf_counter() - t0
+        root = self.snapshot_state()
         tree = self._tree
         if tree is None:
             tree = Tree.empty(self.num_candidates, capacity=self.num_simulations + 1)
@@ -318,17 +369,16 @@ class SearchWrapper(gym.Wrapper):
             rollout_depth=self.rollout_depth, prior=self.prior, on_env_error=self.on_env_error,
             probe=self._probe)
         callbacks.at = root
-        try:
-            run_mcts(
-                tree, callbacks, num_simulations=self.num_simulations,
-                c_puct=self.c_puct, normalize_q=self.normalize_q,
-                horizon=self.rollout_depth + 1 if self.rollout_horizon == "root" else None,
-                backup=self.backup, unvisited_q=self.unvisited_q,
-            )
-        finally:
-            t0 = time.perf_counter()
-            restore(self.env, root, adapter=self._adapter)
-            self.stats.restore_seconds += time.perf_counter() - t0
+        return SearchRun(tree, callbacks, root, before, t_start)
+
+    def finish_search(self, run: SearchRun) -> SearchResult:
+        """The second half of :meth:`search`: the chosen root candidate, the samples (added to
+        the dataset) and the kept tree.
+
+        Raises:
+            EnvError: every root candidate failed in the env.
+        """
+        tree = run.tree
         summary = tree.summary()
         ok = ~tree.failed[Tree.ROOT_INDEX, : len(summary["q_values"])]
         if not ok.any():
@@ -346,7 +396,7 @@ class SearchWrapper(gym.Wrapper):
             q = np.where(visited, summary["q_values"], -np.inf)
             key = np.lexsort((-np.arange(len(q)), summary["visit_counts"], q, ok))
         index = int(key[-1])
-        samples = self._samples(tree, before)
+        samples = self._samples(tree, run.before)
         if self.dataset is not None and samples:
             if self.dataset.info is None:
                 self.dataset.info = DatasetInfo.of(self._obs, tuple(samples[0].action.shape),
@@ -363,7 +413,7 @@ class SearchWrapper(gym.Wrapper):
         )
         self._last = result
         self.stats.searches += 1
-        self.stats.search_seconds += time.perf_counter() - t_start
+        self.stats.search_seconds += time.perf_counter() - run.t_start
         return result
 
     def policy_step(self):
