@@ -256,6 +256,21 @@ class Scorer:
                 "that wrote it"
             )
 
+    def _fit_record(self) -> dict[str, Any]:
+        """What a model file keeps of the fit besides the weights: the training ``history`` and
+        the held-back ``selection_check`` (:mod:`sva_gym.value.check`), when the scorer has one."""
+        check = getattr(self, "selection_check", None)
+        return {"history": getattr(self, "history", []),
+                "selection_check": None if check is None else check.to_json()}
+
+    def _read_fit_record(self, payload: dict[str, Any]) -> None:
+        """Set ``history`` and ``selection_check`` from a file written with :meth:`_fit_record`."""
+        from sva_gym.value.check import SelectionCheck
+
+        self.history = payload.get("history", [])
+        check = payload.get("selection_check")
+        self.selection_check = None if check is None else SelectionCheck.from_json(check)
+
     def write(self, payload: dict[str, Any], path: str | os.PathLike) -> Path:
         """Write ``payload`` (plus this scorer's format and ``version``) atomically to ``path``."""
         self._require_fitted()

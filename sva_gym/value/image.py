@@ -532,9 +532,7 @@ class ImageQModel(Scorer):
             "feature_dim": self.feature_dim,
             "norm": {k: torch.from_numpy(np.asarray(v, np.float64)) for k, v in self.norm.items()},
             "state_dict": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
-            "history": self.history,
-            "selection_check": (None if self.selection_check is None
-                                else self.selection_check.to_json()),
+            **self._fit_record(),
         }
         return self.write(payload, path)
 
@@ -566,9 +564,7 @@ class ImageQModel(Scorer):
         except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
             raise not_a_model_file(path, "ImageQModel", exc) from exc
         model.net.eval()
-        model.history = payload.get("history", [])
-        check = payload.get("selection_check")
-        model.selection_check = None if check is None else SelectionCheck.from_json(check)
+        model._read_fit_record(payload)
         return model
 
     def __repr__(self) -> str:

@@ -514,9 +514,7 @@ class QModel(Scorer):
             "info": self.info.to_json(),
             "norm": {k: torch.from_numpy(np.asarray(v, np.float64)) for k, v in self.norm.items()},
             "state_dict": self.net.state_dict(),
-            "history": self.history,
-            "selection_check": (None if self.selection_check is None
-                                else self.selection_check.to_json()),
+            **self._fit_record(),
         }
         return self.write(payload, path)
 
@@ -534,9 +532,7 @@ class QModel(Scorer):
         except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
             raise not_a_model_file(path, "QModel", exc) from exc
         model.net.eval()
-        model.history = payload.get("history", [])
-        check = payload.get("selection_check")
-        model.selection_check = None if check is None else SelectionCheck.from_json(check)
+        model._read_fit_record(payload)
         return model
 
     def __repr__(self) -> str:
