@@ -57,7 +57,30 @@ def _per_item(policy: Any, obs_batch: Sequence[Any], n: int | Sequence[int],
     return np.stack(out) if isinstance(n, int | np.integer) else out
 
 
-class GaussianPolicy:
+class _NumpyStreams:
+    """Seeding and batched sampling of a policy that draws from one numpy generator, ``rng``."""
+
+    rng: np.random.Generator
+
+    def seed(self, seed: int | None) -> None:
+        """Reseed the policy's generator."""
+        self.rng = np.random.default_rng(seed)
+
+    def new_stream(self, seed: int | None) -> np.random.Generator:
+        """A fresh generator, the one ``seed(seed)`` would give, for ``sample_batch``'s ``streams``."""
+        return np.random.default_rng(seed)
+
+    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
+                     streams: Sequence[np.random.Generator] | None = None) -> Any:
+        """``sample`` for each observation of ``obs_batch`` (:class:`sva_gym.protocols.BatchedPolicy`):
+        ``[B, n, ...]`` for an integer ``n``, a list for one count per observation. Item ``i`` draws
+        from ``streams[i]`` (from :meth:`new_stream`) or, without streams, from the policy's own
+        generator; either way it is bit for bit the ``sample`` call. The controller is called once
+        per observation, so this saves calls only where the caller batches across searches."""
+        return _per_item(self, obs_batch, n, streams)
+
+
+class GaussianPolicy(_NumpyStreams):
     """A deterministic continuous controller plus Gaussian sampling noise.
 
     ``sample(obs, n)`` returns ``[n, *action_shape]`` when ``chunk == 1``, else
@@ -103,23 +126,6 @@ class GaussianPolicy:
         self.low, self.high = low, high
         self.rng = np.random.default_rng(seed)
 
-    def seed(self, seed: int | None) -> None:
-        """Reseed the policy's generator."""
-        self.rng = np.random.default_rng(seed)
-
-    def new_stream(self, seed: int | None) -> np.random.Generator:
-        """A fresh generator, the one ``seed(seed)`` would give, for ``sample_batch``'s ``streams``."""
-        return np.random.default_rng(seed)
-
-    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
-                     streams: Sequence[np.random.Generator] | None = None) -> Any:
-        """``sample`` for each observation of ``obs_batch`` (:class:`sva_gym.protocols.BatchedPolicy`):
-        ``[B, n, ...]`` for an integer ``n``, a list for one count per observation. Item ``i`` draws
-        from ``streams[i]`` (from :meth:`new_stream`) or, without streams, from the policy's own
-        generator; either way it is bit for bit the ``sample`` call. The controller is called once
-        per observation, so this saves calls only where the caller batches across searches."""
-        return _per_item(self, obs_batch, n, streams)
-
     def mean(self, obs: Any) -> np.ndarray:
         """The noiseless action, ``[*action_shape]``."""
         return np.asarray(self.fn(obs), np.float64)
@@ -154,7 +160,7 @@ class GaussianPolicy:
         return per.reshape(len(c), -1).sum(axis=1)
 
 
-class EpsilonGreedyPolicy:
+class EpsilonGreedyPolicy(_NumpyStreams):
     """A deterministic discrete controller that takes a uniform action with probability epsilon.
 
     >>> pi = EpsilonGreedyPolicy(lambda obs: 1, n_actions=2, epsilon=0.0, seed=0)
@@ -176,23 +182,6 @@ class EpsilonGreedyPolicy:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")
         self.fn, self.n_actions, self.epsilon = fn, int(n_actions), float(epsilon)
         self.rng = np.random.default_rng(seed)
-
-    def seed(self, seed: int | None) -> None:
-        """Reseed the policy's generator."""
-        self.rng = np.random.default_rng(seed)
-
-    def new_stream(self, seed: int | None) -> np.random.Generator:
-        """A fresh generator, the one ``seed(seed)`` would give, for ``sample_batch``'s ``streams``."""
-        return np.random.default_rng(seed)
-
-    def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
-                     streams: Sequence[np.random.Generator] | None = None) -> Any:
-        """``sample`` for each observation of ``obs_batch`` (:class:`sva_gym.protocols.BatchedPolicy`):
-        ``[B, n, ...]`` for an integer ``n``, a list for one count per observation. Item ``i`` draws
-        from ``streams[i]`` (from :meth:`new_stream`) or, without streams, from the policy's own
-        generator; either way it is bit for bit the ``sample`` call. The controller is called once
-        per observation, so this saves calls only where the caller batches across searches."""
-        return _per_item(self, obs_batch, n, streams)
 
     def sample(self, obs: Any, n: int) -> np.ndarray:
         greedy = int(self.fn(obs))
