@@ -79,3 +79,21 @@ def test_a_tiny_cell_runs_end_to_end_and_resumes(tmp_path):
                            policies=["noisy-expert"], progress=False)
     assert (tmp_path / "button-press-v3__noisy-expert.json").read_text() == before
     assert np.isfinite(row["base_return"])
+
+
+def test_a_policy_whose_samples_are_all_alike_leaves_nothing_to_choose(monkeypatch, tmp_path):
+    class Constant:  # every candidate is action 1: one distinct candidate per state
+        def sample(self, obs, n):
+            return np.ones(n, np.int64)
+
+    monkeypatch.setattr(gen, "_policy", lambda task, kind, s, cache: Constant())
+    s = gen.GenSettings(search_seeds=(0,), val_seeds=(), eval_seeds=(7, 8), horizon=20,
+                        num_simulations=4, arms=("base", "sva", "no-mcts"))
+    with pytest.warns(UserWarning):
+        r = gen.run_cell("CartPole-v1", "ppo", s, cache_dir=tmp_path)
+    # the search merges identical candidates into one edge, so no searched state has two
+    assert set(r["unfitted"]) == {"sva"} and "two or more" in r["unfitted"]["sva"]
+    assert r["check"] is None and r["falls_back"]
+    # the unfitted arms play the policy's own sample: the same episodes as base
+    assert r["arms"]["sva"]["return"] == r["arms"]["base"]["return"]
+    assert r["arms"]["base"]["sva_minus_return"] == 0.0

@@ -34,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.data.dataset import ValueDataset
+from sva_gym.errors import DatasetError
 from sva_gym.evaluate.metrics import paired_difference
 from sva_gym.evaluate.results import EvalResults
 from sva_gym.evaluate.runner import BaseArm, BestOfNArm, OracleArm, evaluate_arms
@@ -172,10 +173,23 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
     wrapper.collect(s.search_seeds, success=success, max_decisions=decisions, progress=False)
     search_steps = wrapper.stats.env_steps
     t_search = time.perf_counter() - t0
+    unfitted: dict[str, str] = {}  # arm -> why it plays the policy's own sample
+
+    def fitted_arm(data: ValueDataset, name: str) -> tuple[Any, Any]:
+        """A best-of-N arm on a QModel fitted to ``data``; where no state of it has two distinct
+        candidates (a policy whose samples are all alike, e.g. clipped to the same action),
+        there is nothing to choose between and the arm plays the policy's own sample."""
+        try:
+            qm = QModel(progress=False, **s.qmodel).fit(data)
+        except DatasetError as exc:
+            unfitted[name] = str(exc).split(";")[0]
+            return BaseArm(policy, name=name), None
+        return BestOfNArm(policy, qm, n=s.n, name=name), qm
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        q = QModel(progress=False, **s.qmodel).fit(ds)
-    arms: list[Any] = [BaseArm(policy), BestOfNArm(policy, q, n=s.n, name="sva")]
+        sva_arm, q = fitted_arm(ds, "sva")
+    arms: list[Any] = [BaseArm(policy), sva_arm]
     check_nm = None
     if "no-mcts" in s.arms:
         ds_mc, _ = collect_rollout_returns(
@@ -184,9 +198,9 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
             rollout_depth=s.rollout_depth, max_decisions=decisions, step_budget=search_steps)
         with warnings.catch_warnings(record=True):
             warnings.simplefilter("always")
-            q_mc = QModel(progress=False, **s.qmodel).fit(ds_mc)
-        check_nm = q_mc.selection_check
-        arms.append(BestOfNArm(policy, q_mc, n=s.n, name="no-mcts"))
+            nm_arm, q_mc = fitted_arm(ds_mc, "no-mcts")
+        check_nm = None if q_mc is None else q_mc.selection_check
+        arms.append(nm_arm)
     if "oracle" in s.arms:
         arms.append(OracleArm(policy, n=s.oracle_n, depth=s.oracle_depth))
     validation = {}
@@ -203,9 +217,10 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
         "task": task, "policy": kind,
         "success_rule": "return" if task in RETURN_BASED else success, "samples": len(ds),
         "search_env_steps": int(search_steps),
-        "check": None if q.selection_check is None else q.selection_check.to_json(),
+        "check": None if q is None or q.selection_check is None else q.selection_check.to_json(),
+        "unfitted": unfitted,
         "no_mcts_check": None if check_nm is None else check_nm.to_json(),
-        "falls_back": bool(arms[1].best.falls_back), "validation": validation,
+        "falls_back": q is None or bool(sva_arm.best.falls_back), "validation": validation,
         "warnings": sorted({str(w.message)[:160] for w in caught}),
         "arms": _arm_table(res),
         "seconds": {"search": round(t_search, 1), "fit": round(t_fit, 1),
