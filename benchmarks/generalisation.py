@@ -57,7 +57,9 @@ def main(argv: list[str]) -> None:
     for row in summary["cells"]:
         cell = json.loads((Path(args.out) / f"{row['task']}__{row['policy']}.json").read_text())
         v = cell.get("validation", {})
-        row = {**row, "kept": v.get("sva", {}).get("chosen"),
+        unfitted = "policy (no state with two distinct candidates)"
+        row = {**row, "kept": v.get("sva", {}).get("chosen")
+               or (unfitted if "sva" in cell.get("unfitted", {}) else None),
                "no_mcts_kept": v.get("no-mcts", {}).get("chosen")}
         rows.append(row)
     for r in rows:

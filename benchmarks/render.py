@@ -504,8 +504,10 @@ def page(recs: dict[str, dict[str, Any]]) -> str:
                   f"Meta-World {b['task']} plus the 39-d state, 4-d actions in 5-step chunks; one "
                   "`predict` call encodes the frame once and scores N candidates, one CPU "
                   "thread, median of the calls timed, the frame already drawn.", "",
-                  *provenance(r), *md_table([("N", "n", "d"), ("ms per predict", "ms", ".2f")],
-                                            r["tables"]["latency"]["rows"]), "",
+                  *provenance(r),
+                  "Milliseconds per `predict` call: " + ", ".join(
+                      f"N = {x['n']}: {x['ms']:.2f}" for x in r["tables"]["latency"]["rows"])
+                  + ".", "",
                   f"Bytes per sample ({b['samples']} searched samples): {b['memory']:,.0f} in "
                   f"memory (`ValueDataset.bytes_per_sample`, the frame as PNG), "
                   f"{b['disk']:,.0f} on disk (the Parquet files also share a state's frame "
