@@ -371,3 +371,30 @@ def test_run_jobs_with_lockstep_batches_writes_the_same_dataset(tmp_path):
     assert shard_bytes(tmp_path / "ref") == shard_bytes(tmp_path / "inline") == shard_bytes(tmp_path / "pool")
     with pytest.raises(ValueError, match="lockstep"):
         run_jobs(jobs, tmp_path / "bad", workers=0, progress=False, lockstep=0)
+
+
+def test_cli_search_with_lockstep_writes_the_same_dataset(tmp_path, capsys):
+    from conftest import CARTPOLE_POLICY, shard_bytes
+
+    from sva_gym.cli.main import main
+
+    def search(out, *extra):
+        return main(["search", "--env", "CartPole-v1", "--env-kwargs", '{"max_episode_steps": 30}',
+                     "--policy", CARTPOLE_POLICY, "--success", "survive", "--seeds", "0:5",
+                     "--num-candidates", "4", "--num-simulations", "4", "--rollout-depth", "3",
+                     "--max-decisions", "6", "--out", str(out), "--quiet", *extra])
+
+    assert search(tmp_path / "ref", "--workers", "0") == 0
+    assert search(tmp_path / "inline", "--workers", "0", "--lockstep", "3") == 0
+    assert search(tmp_path / "pool", "--workers", "1", "--lockstep", "2") == 0
+    ref = shard_bytes(tmp_path / "ref")
+    assert len(ref) == 5 and shard_bytes(tmp_path / "inline") == ref == shard_bytes(tmp_path / "pool")
+    meta = (tmp_path / "ref" / "_sva_dataset.json").read_text()
+    assert (tmp_path / "pool" / "_sva_dataset.json").read_text() == meta
+    config = json.loads((tmp_path / "pool" / "_sva_run" / "config.json").read_text())
+    assert config["lockstep"] == 2
+    assert "lockstep batch of 2 jobs" in (tmp_path / "pool" / "_sva_run" / "logs" / "job-00000.log").read_text()
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        search(tmp_path / "bad", "--lockstep", "0")
+    assert "--lockstep: must be >= 1, got 0" in capsys.readouterr().err

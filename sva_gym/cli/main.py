@@ -228,7 +228,8 @@ def _cmd_search(args: argparse.Namespace) -> int:
                      env_kwargs=args.env_kwargs, policy_seed=args.policy_seed, settings=settings)
     try:
         sm = run_jobs(jobs, args.out, workers=args.workers, backend=args.backend,
-                      address=args.address, progress=not args.quiet, max_retries=args.max_retries)
+                      address=args.address, progress=not args.quiet, max_retries=args.max_retries,
+                      lockstep=args.lockstep)
     except KeyboardInterrupt:
         return 130
     rate = sm.session_env_steps / max(sm.session_cpu_seconds, 1e-9)
@@ -662,6 +663,10 @@ def _parser(preset: Any = None) -> argparse.ArgumentParser:
     s.add_argument("--max-decisions", type=positive_int, default=None)
     s.add_argument("--workers", type=non_negative_int, default=1,
                    help="parallel workers, one job (task, seed) each at a time; 0 = in this process")
+    s.add_argument("--lockstep", type=positive_int, default=1, metavar="K",
+                   help="each worker searches up to K consecutive jobs of one task together, their "
+                   "policy calls batched (one sample_batch call per round); for a policy that draws from "
+                   "its own seeded stream, the same shards as without it (default 1: one job at a time)")
     s.add_argument("--backend", choices=("process", "ray"), default="process",
                    help="local process pool, or Ray tasks (pip install \"sva-gym[ray]\")")
     s.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")
