@@ -395,6 +395,8 @@ def test_cli_search_with_lockstep_writes_the_same_dataset(tmp_path, capsys):
     assert config["lockstep"] == 2
     assert "lockstep batch of 2 jobs" in (tmp_path / "pool" / "_sva_run" / "logs" / "job-00000.log").read_text()
     capsys.readouterr()
+    assert search(tmp_path / "pool", "--workers", "0", "--lockstep", "5") == 0  # another K resumes
+    assert "(5 jobs were already done)" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         search(tmp_path / "bad", "--lockstep", "0")
     assert "--lockstep: must be >= 1, got 0" in capsys.readouterr().err

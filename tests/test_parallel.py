@@ -229,6 +229,22 @@ def test_ray_backend_gives_the_same_dataset(tmp_path, reference):
     same_dataset(reference, tmp_path / "ray")
 
 
+@pytest.mark.slow
+def test_ray_backend_runs_lockstep_batches_and_gives_the_same_dataset(tmp_path, reference):
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'sva-gym[ray]')")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        summary = run_jobs(cli_jobs(delay=0.004), tmp_path / "ray", workers=2, backend="ray",
+                           progress=False, lockstep=4)
+    finally:
+        ray.shutdown()
+    assert summary.complete
+    same_dataset(reference, tmp_path / "ray")
+    logs = tmp_path / "ray" / "_sva_run" / "logs"
+    assert "lockstep batch of 4 jobs" in (logs / "job-00000.log").read_text()
+    assert "lockstep batch of 2 jobs" in (logs / "job-00005.log").read_text()
+
+
 # ---------------------------------------------------------------- Meta-World
 
 

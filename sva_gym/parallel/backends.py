@@ -142,7 +142,7 @@ def _kill_pool(pool: Any) -> None:
 
 def _run_ray(
     jobs: list[JobSpec], *, workers: int, max_retries: int, address: str | None,
-    progress_dir: str | None = None, **_: Any,
+    progress_dir: str | None = None, lockstep: int = 1, **_: Any,
 ) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     from sva_gym.errors import require_package
 
@@ -154,20 +154,29 @@ def _run_ray(
         else:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         started = True
-    remote = ray.remote(num_cpus=1, max_retries=max_retries)(run_job)
+    # one task per job, or per lockstep batch of jobs (one LockstepSearch in the task)
+    units = [[job] for job in jobs] if lockstep <= 1 else lockstep_batches(jobs, lockstep)
+    remote = ray.remote(num_cpus=1, max_retries=max_retries)(run_job if lockstep <= 1 else run_job_batch)
     # progress files only help where workers share the driver's filesystem (a local Ray)
-    refs = {remote.remote(job, None if address else progress_dir): job for job in jobs}
+    where = None if address else progress_dir
+    refs = {remote.remote(unit[0] if lockstep <= 1 else unit, where): unit for unit in units}
     try:
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
             if not done:
                 yield None
             for ref in done:
-                job = refs.pop(ref)
+                unit = refs.pop(ref)
                 try:
-                    yield ray.get(ref)
+                    result = ray.get(ref)
                 except ray.exceptions.RayError as exc:  # the worker died max_retries times
-                    yield job, f"{type(exc).__name__}: {exc}"
+                    for job in unit:
+                        yield job, f"{type(exc).__name__}: {exc}"
+                    continue
+                if lockstep <= 1:
+                    yield result
+                else:
+                    yield from result
     finally:
         for ref in refs:
             with contextlib.suppress(Exception):

@@ -353,8 +353,8 @@ def run_jobs(
             task, policy and settings together in one
             :class:`~sva_gym.search.lockstep.LockstepSearch`, their policy calls batched
             (:func:`~sva_gym.parallel.jobs.run_job_batch` says when the samples are exactly
-            those of separate jobs). The process pool and the in-process run (``workers=0``)
-            support it, Ray does not yet.
+            those of separate jobs): one process-pool task, one Ray task, or (``workers=0``)
+            one batch in this process.
 
     Returns:
         A :class:`RunSummary`. Jobs that raised are listed in ``failed`` (their logs
@@ -386,9 +386,6 @@ def run_jobs(
         raise ValueError(f"unknown backend {backend!r}; expected one of 'process', 'ray'")
     if isinstance(lockstep, bool) or not isinstance(lockstep, int) or lockstep < 1:
         raise ValueError(f"lockstep must be a whole number >= 1, got {lockstep!r}")
-    if lockstep > 1 and backend == "ray" and workers > 0:
-        raise ValueError("lockstep batches run on the process pool or in this process (workers=0); "
-                         "the Ray backend runs one job per task")
     root = Path(out)
     # every check that can fail on bad input runs before anything under ``out`` is created
     _check_out(root)
