@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from sva_gym.errors import PolicyError, import_torch, require_package
+from sva_gym.policies.seeding import torch_generator
 from sva_gym.validation import check_int, check_number
 
 __all__ = ["BC_FORMAT", "Demonstrations", "DiffusionBCPolicy", "GaussianBCPolicy", "fit_cached",
@@ -204,21 +205,12 @@ class _BCPolicy:
     def seed(self, seed: int | None) -> None:
         """Restart the sampling generator (``None``: a random seed); training uses the
         ``seed`` hyperparameter instead."""
-        self.generator = self.torch.Generator()
-        if seed is None:
-            self.generator.seed()
-        else:
-            self.generator.manual_seed(int(seed))
+        self.generator = torch_generator(self.torch, seed)
 
     def new_stream(self, seed: int | None) -> Any:
         """A fresh sampling generator, the one ``seed(seed)`` would give, for ``sample_batch``'s
         ``streams``."""
-        g = self.torch.Generator()
-        if seed is None:
-            g.seed()
-        else:
-            g.manual_seed(int(seed))
-        return g
+        return torch_generator(self.torch, seed)
 
     def _streams(self, obs_batch: Sequence[Any], n: Any, streams: Sequence[Any] | None) -> tuple[list[int], list[Any]]:
         """One checked count and one generator per observation of a ``sample_batch`` call."""

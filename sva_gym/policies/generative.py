@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from sva_gym.errors import PolicyError, import_torch
+from sva_gym.policies.seeding import torch_generator
 from sva_gym.validation import check_int
 
 __all__ = ["DensityPrior", "LeRobotPolicy", "NoiseChunkPolicy"]
@@ -86,11 +87,7 @@ class NoiseChunkPolicy:
 
     def seed(self, seed: int | None) -> None:
         """Restart the noise generator (``None``: a random seed)."""
-        self.generator = self.torch.Generator(device=self.device)
-        if seed is None:
-            self.generator.seed()
-        else:
-            self.generator.manual_seed(int(seed))
+        self.generator = torch_generator(self.torch, seed, self.device)
 
     def noise(self, n: int) -> Any:
         """``[n, *noise_shape]`` standard-normal noise from the adapter's generator."""
@@ -128,12 +125,7 @@ class NoiseChunkPolicy:
     def new_stream(self, seed: int | None) -> Any:
         """A fresh noise generator, the one ``seed(seed)`` would give, for ``sample_batch``'s
         ``streams``."""
-        g = self.torch.Generator(device=self.device)
-        if seed is None:
-            g.seed()
-        else:
-            g.manual_seed(int(seed))
-        return g
+        return torch_generator(self.torch, seed, self.device)
 
     def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
                      streams: Sequence[Any] | None = None) -> Any:

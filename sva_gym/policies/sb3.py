@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from sva_gym.errors import PolicyError, import_torch, require_package
+from sva_gym.policies.seeding import torch_generator
 from sva_gym.validation import check_int, check_number
 
 __all__ = ["SB3Policy", "SUPPORTED_SB3_MODELS"]
@@ -112,11 +113,7 @@ class SB3Policy:
 
     def seed(self, seed: int | None) -> None:
         """Restart the generator the candidates are drawn with (``None``: a random seed)."""
-        self.generator = self.torch.Generator(device=self.device)
-        if seed is None:
-            self.generator.seed()
-        else:
-            self.generator.manual_seed(int(seed))
+        self.generator = torch_generator(self.torch, seed, self.device)
 
     def _obs_batch(self, obs: Any, n: int) -> Any:
         """The observation as the policy's tensor input, repeated ``n`` times along a new batch axis."""
@@ -183,12 +180,7 @@ class SB3Policy:
     def new_stream(self, seed: int | None) -> Any:
         """A fresh ``torch.Generator`` on the policy's device, the one ``seed(seed)`` would give,
         for ``sample_batch``'s ``streams``."""
-        g = self.torch.Generator(device=self.device)
-        if seed is None:
-            g.seed()
-        else:
-            g.manual_seed(int(seed))
-        return g
+        return torch_generator(self.torch, seed, self.device)
 
     def sample_batch(self, obs_batch: Sequence[Any], n: int | Sequence[int],
                      streams: Sequence[Any] | None = None) -> Any:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["derive_seed", "episode_seed", "rollout_seed", "seed_policy"]
+__all__ = ["derive_seed", "episode_seed", "rollout_seed", "seed_policy", "torch_generator"]
 
 
 def derive_seed(*key: int) -> int:
@@ -53,3 +53,15 @@ def seed_policy(policy: Any, seed: int) -> bool:
         policy.space.seed(int(seed))
         return True
     return False
+
+
+def torch_generator(torch: Any, seed: int | None, device: Any = None) -> Any:
+    """A ``torch.Generator`` on ``device`` seeded with ``seed`` (``None``: a random seed): the
+    one way the torch policies make their sampling streams. ``torch`` is the imported module,
+    so this module stays importable without it."""
+    g = torch.Generator() if device is None else torch.Generator(device=device)
+    if seed is None:
+        g.seed()
+    else:
+        g.manual_seed(int(seed))
+    return g
