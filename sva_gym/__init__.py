@@ -5,7 +5,7 @@
 The public names by stage (each stage is also a subpackage of the same name):
 
 - simulator: :func:`snapshot`, :func:`restore`, :func:`check_restore`, :func:`register_adapter`,
-  :func:`run_episode`
+  :func:`run_episode`, :func:`run_episodes`
 - search: :class:`SearchWrapper`, :class:`LockstepSearch`, :class:`SearchConfig`, :func:`collect`,
   :func:`run_mcts`, :class:`Tree`
 - data: :class:`ValueDataset`, :class:`Sample`, :func:`advantage_targets`
@@ -62,6 +62,7 @@ from sva_gym.sim import (
     register_adapter,
     restore,
     run_episode,
+    run_episodes,
     snapshot,
 )
 from sva_gym.value import (
@@ -132,6 +133,7 @@ __all__ = [
     "register_adapter",
     "restore",
     "run_episode",
+    "run_episodes",
     "run_mcts",
     "snapshot",
     "wilson_interval",

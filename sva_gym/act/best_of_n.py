@@ -26,6 +26,7 @@ import math
 import numbers
 import warnings
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -33,7 +34,7 @@ import numpy as np
 
 from sva_gym.errors import SelectionWarning
 from sva_gym.policies.seeding import derive_seed, seed_policy
-from sva_gym.protocols import check_policy
+from sva_gym.protocols import check_policy, sample_batch
 from sva_gym.sim.rollout import SuccessFn, as_candidates, run_episode
 from sva_gym.value.check import safe_choice
 
@@ -244,13 +245,14 @@ class BestOfNPolicy:
             return np.zeros((0, *shape))
         return np.stack(list(self._history))
 
-    def _predict(self, obs: Any, cands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(mean [N], std [N])`` of the Q-model for ``N`` candidates, as float64 vectors."""
+    def _predict(self, obs: Any, cands: np.ndarray, history: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean [N], std [N])`` of the Q-model for ``N`` candidates, as float64 vectors
+        (``history``: the recent actions to score with, default :meth:`recent_history`)."""
         kwargs: dict[str, Any] = {}
         if self.instruction is not None:
             kwargs["instruction"] = self.instruction
         if self.history_len:
-            kwargs["history"] = self.recent_history()
+            kwargs["history"] = self.recent_history() if history is None else np.asarray(history)
         mean, std = self.q_model.predict(obs, cands, **kwargs)
         mean = np.asarray(mean, np.float64).reshape(-1)
         std = np.asarray(std, np.float64).reshape(-1)
@@ -264,10 +266,22 @@ class BestOfNPolicy:
     def propose(self, obs: Any, n: int | None = None) -> np.ndarray:
         """``[n, ...]`` candidates from the frozen policy, checked against the Q-model's shape."""
         n = self.n if n is None else n
-        raw = self.policy.sample(obs, n)
+        return self._candidates(self.policy.sample(obs, n), n)
+
+    def _candidates(self, raw: Any, n: int) -> np.ndarray:
         info = getattr(self.q_model, "info", None)
         shape = tuple(info.action_shape) if info is not None else tuple(np.shape(raw)[1:])
         return as_candidates(raw, n, shape)
+
+    def propose_batch(self, obs_batch: Sequence[Any], n: int | None = None, *,
+                      streams: Sequence[Any] | None = None) -> list[np.ndarray]:
+        """``n`` candidates ``[n, ...]`` for each of ``K`` observations in one batched policy call
+        (:func:`sva_gym.protocols.sample_batch`: the policy's ``sample_batch``, else a loop of
+        ``sample``). Item ``k`` draws from ``streams[k]`` (from the policy's ``new_stream``) or,
+        without streams, from the policy's own stream in order, as ``K`` :meth:`propose` calls do."""
+        n = self.n if n is None else n
+        raw = sample_batch(self.policy, list(obs_batch), n, streams)
+        return [self._candidates(r, n) for r in raw]
 
     def score(self, obs: Any, candidates: Any) -> CandidateScores:
         """Score ``candidates`` ``[N, ...]`` in one batched Q call; returns every term."""
@@ -294,6 +308,71 @@ class BestOfNPolicy:
             choice = cands[self.score(obs, cands).best]
         self.record(choice)
         return choice
+
+    def act_batch(self, obs_batch: Sequence[Any], *, streams: Sequence[Any] | None = None,
+                  histories: Sequence[Any] | None = None) -> np.ndarray:
+        """:meth:`act` for ``K`` envs at once: ``[K, ...]`` the chosen candidate of each.
+
+        The ``K * N`` candidates come from one batched policy call (:meth:`propose_batch`) and,
+        for a Q-model with ``predict_batch`` and array observations, are scored in one batched
+        Q call of ``K * N`` (observation, candidate) pairs; each env's pick is then the rule
+        :meth:`act` applies (``selection``, ``margin``, and the policy's own first sample when
+        the policy falls back, with no Q call at all). So item ``k`` is what ``act(obs_batch[k])``
+        returns after ``policy.seed(s_k)`` when ``streams[k]`` is ``policy.new_stream(s_k)``, or,
+        without streams, what ``K`` consecutive ``act`` calls return, wherever the scorer's
+        ``predict_batch`` gives each pair the value its ``predict`` gives it (bit for bit for
+        :class:`~sva_gym.QModel` on the CPU here; a GPU may round a larger batch otherwise).
+
+        Args:
+            obs_batch: the ``K`` envs' observations.
+            streams: one policy stream per env (see :class:`sva_gym.protocols.BatchedPolicy`),
+                or ``None``: the policy's own stream.
+            histories: for a Q-model with history (``history_len > 0``), each env's recent
+                chosen actions ``[k, *action_shape]`` (what :meth:`recent_history` gives for one
+                episode); those models are scored env by env. ``act_batch`` records nothing:
+                the caller keeps each env's history.
+
+        Raises:
+            ValueError: ``histories`` missing for a Q-model with history, or of another length
+                than ``obs_batch``.
+        """
+        obs_batch = list(obs_batch)
+        if not obs_batch:
+            raise ValueError("act_batch needs at least one observation")
+        if self.history_len and not self.falls_back:
+            if histories is None:
+                raise ValueError(f"this Q-model scores each decision with the last "
+                                 f"{self.history_len} chosen actions: pass histories=, one "
+                                 "[k, *action_shape] array per env")
+            if len(histories) != len(obs_batch):
+                raise ValueError(f"got {len(histories)} histories for {len(obs_batch)} observations")
+        if self.falls_back:
+            return np.stack([c[0] for c in self.propose_batch(obs_batch, 1, streams=streams)])
+        cands = self.propose_batch(obs_batch, streams=streams)
+        scored = self._predict_many(obs_batch, cands, histories)
+        return np.stack([c[self._pick(mean, std, c)] for c, (mean, std) in zip(cands, scored, strict=True)])
+
+    def _predict_many(self, obs_batch: list[Any], cands: list[np.ndarray],
+                      histories: Sequence[Any] | None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``(mean [N], std [N])`` per env: one ``predict_batch`` call where the Q-model has one
+        and takes neither history nor dict observations, else ``predict`` env by env."""
+        batched = getattr(self.q_model, "predict_batch", None)
+        if self.history_len or not callable(batched) or any(isinstance(o, dict) for o in obs_batch):
+            hist = list(histories) if self.history_len else [None] * len(obs_batch)  # type: ignore[arg-type]
+            return [self._predict(obs, c, h) for obs, c, h in zip(obs_batch, cands, hist, strict=True)]
+        obs_rows = np.concatenate([np.broadcast_to(np.asarray(o), (len(c), *np.shape(o)))
+                                   for o, c in zip(obs_batch, cands, strict=True)])
+        kwargs: dict[str, Any] = {} if self.instruction is None else {"instruction": self.instruction}
+        mean, std = batched(obs_rows, np.concatenate(cands), **kwargs)
+        total = len(obs_rows)
+        mean = np.asarray(mean, np.float64).reshape(-1)
+        std = np.asarray(std, np.float64).reshape(-1)
+        if mean.shape != (total,) or std.shape != (total,):
+            raise ValueError(
+                f"{type(self.q_model).__name__}.predict_batch(obs, actions) must return a mean and "
+                f"a std of one number per pair ({total}), got {mean.size} and {std.size}")
+        bounds = np.cumsum([0] + [len(c) for c in cands])
+        return [(mean[a:b], std[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
     def __call__(self, obs: Any) -> np.ndarray:
         return self.act(obs)

@@ -1,6 +1,15 @@
 """Simulator access: snapshot and restore any supported env, prove it by replay, execute a candidate."""
 
-from sva_gym.sim.rollout import Episode, Execution, as_candidates, candidate_layout, execute, run_episode, success_fn
+from sva_gym.sim.rollout import (
+    Episode,
+    Execution,
+    as_candidates,
+    candidate_layout,
+    execute,
+    run_episode,
+    run_episodes,
+    success_fn,
+)
 from sva_gym.sim.snapshots import (
     AttributeSnapshot,
     RestoreReport,
@@ -34,6 +43,7 @@ __all__ = [
     "restore",
     "restore_attributes",
     "run_episode",
+    "run_episodes",
     "snapshot",
     "success_fn",
 ]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,6 +30,7 @@ __all__ = [
     "policy_error",
     "policy_rollout",
     "run_episode",
+    "run_episodes",
     "success_fn",
 ]
 
@@ -464,7 +465,8 @@ def run_episode(
     """Reset ``env`` with ``seed`` and run ``choose(obs) -> candidate`` until the episode ends.
 
     The one episode loop of deployment and evaluation (a search's episodes step
-    :meth:`~sva_gym.SearchWrapper.search_step` instead).
+    :meth:`~sva_gym.SearchWrapper.search_step` instead); :func:`run_episodes` runs it for
+    several envs at once.
 
     Args:
         env: the env; each candidate runs through :func:`execute` (a chunk step by step).
@@ -475,33 +477,77 @@ def run_episode(
         stop_on_success: stop at the first decision whose steps reported ``info["success"]``.
         on_decision: called after each decision as ``on_decision(i, obs, candidate, execution)``.
     """
+    hook = None if on_decision is None else (lambda k, i, obs, cand, ex: on_decision(i, obs, cand, ex))
+    return run_episodes([env], lambda obs, live: [choose(obs[0])], seeds=[seed], success=success,
+                        max_decisions=max_decisions, stop_on_success=stop_on_success,
+                        on_decision=hook)[0]
+
+
+def run_episodes(
+    envs: Sequence[gym.Env],
+    choose: Callable[[list[Any], list[int]], Sequence[Any]],
+    *,
+    seeds: Sequence[int | None],
+    success: str | SuccessFn = "info",
+    max_decisions: int | None = None,
+    stop_on_success: bool = False,
+    on_decision: Callable[[int, int, Any, np.ndarray, Execution], None] | None = None,
+) -> list[Episode]:
+    """:func:`run_episode` for ``K`` envs in lockstep: env ``k`` is reset with ``seeds[k]``, and
+    each round one ``choose(obs_batch, live)`` call picks the next candidate of every env whose
+    episode goes on (``live``: their indices, ascending; ``obs_batch``: their observations), for
+    example ``lambda obs, live: best_of_n.act_batch(obs, streams=[streams[k] for k in live])``.
+
+    Env ``k``'s episode is the one :func:`run_episode` plays with ``seeds[k]`` when ``choose``
+    picks for it what ``choose(obs)`` would there. ``on_decision(k, i, obs, candidate,
+    execution)`` is called after env ``k``'s decision ``i``. Returns the episodes in env order.
+
+    >>> import gymnasium as gym
+    >>> eps = run_episodes([gym.make("CartPole-v1") for _ in range(2)], lambda obs, live: [1] * len(obs),
+    ...                    seeds=[0, 1], success="survive")
+    >>> [ep.length for ep in eps]
+    [8, 9]
+    """
     if max_decisions is not None and (isinstance(max_decisions, bool)
                                       or not isinstance(max_decisions, int | np.integer)
                                       or max_decisions < 1):
         raise ValueError(f"max_decisions must be a whole number >= 1 or None (no cap), "
                          f"got {max_decisions!r}")
+    envs = list(envs)
+    if len(seeds) != len(envs):
+        raise ValueError(f"got {len(seeds)} seeds for {len(envs)} envs")
     is_success = success_fn(success)
-    action_shape, _ = candidate_layout(env.action_space)
-    obs, _ = env.reset(seed=seed)
-    ret, length, decisions = 0.0, 0, 0
-    info_success = False
-    terminated = truncated = False
-    while not (terminated or truncated):
-        if max_decisions is not None and decisions >= max_decisions:
-            break
-        if stop_on_success and info_success:
-            break
-        cand = choose(obs)
-        ex = execute(env, np.asarray(cand), action_ndim=len(action_shape))
-        if on_decision is not None:
-            on_decision(decisions, obs, cand, ex)
-        obs = ex.obs
-        ret += ex.raw_reward
-        length += ex.steps
-        decisions += 1
-        info_success = info_success or ex.success
-        terminated, truncated = ex.terminated, ex.truncated
-    ep = Episode(seed, False, ret, length, decisions, terminated, truncated,
-                 {"info_success": info_success})
-    ep.success = bool(is_success(ep))
-    return ep
+    ndims = [len(candidate_layout(env.action_space)[0]) for env in envs]
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
+    k_all = range(len(envs))
+    ret, length, decisions = [0.0] * len(envs), [0] * len(envs), [0] * len(envs)
+    info_success, terminated, truncated = [False] * len(envs), [False] * len(envs), [False] * len(envs)
+
+    def goes_on(k: int) -> bool:
+        return not (terminated[k] or truncated[k]
+                    or (max_decisions is not None and decisions[k] >= max_decisions)
+                    or (stop_on_success and info_success[k]))
+
+    live = [k for k in k_all if goes_on(k)]
+    while live:
+        cands = list(choose([obs[k] for k in live], live))
+        if len(cands) != len(live):
+            raise ValueError(f"choose returned {len(cands)} candidates for {len(live)} envs")
+        for k, cand in zip(live, cands, strict=True):
+            ex = execute(envs[k], np.asarray(cand), action_ndim=ndims[k])
+            if on_decision is not None:
+                on_decision(k, decisions[k], obs[k], cand, ex)
+            obs[k] = ex.obs
+            ret[k] += ex.raw_reward
+            length[k] += ex.steps
+            decisions[k] += 1
+            info_success[k] = info_success[k] or ex.success
+            terminated[k], truncated[k] = ex.terminated, ex.truncated
+        live = [k for k in live if goes_on(k)]
+    out = []
+    for k, seed in zip(k_all, seeds, strict=True):
+        ep = Episode(seed, False, ret[k], length[k], decisions[k], terminated[k], truncated[k],
+                     {"info_success": info_success[k]})
+        ep.success = bool(is_success(ep))
+        out.append(ep)
+    return out
