@@ -2,7 +2,7 @@
 
 ``Q(s, a; l)`` reads one prompt per candidate::
 
-    [CLS] task: <instruction> observation: <OBS> x k   history: <ACT> .. </ACT> ...
+    [CLS] task: <instruction> observation: [<IMG> x m] <OBS> x k   history: <ACT> .. </ACT> ...
           action: <ACT> <ACT_i> ... </ACT> <VALUE>
 
 and feeds the backbone's last hidden state at ``<VALUE>`` to the same ensemble
@@ -26,6 +26,13 @@ bootstrap terms.
   observation into ``obs_tokens`` input embeddings with a trained
   ``Linear``; ``"text"`` writes it as compact integers (``round(10 * z)``,
   constant dimensions dropped).
+* **Dict observations and images**: of a dict observation the numeric vector entries
+  (``"state"``, ...) are the observation, the string entry ``instruction_key`` the
+  instruction (:class:`~sva_gym.value.transformer.inputs.ObsLayout`). With
+  ``vision_path=`` (a local vision tower, :class:`~sva_gym.value.transformer.vision.VisionTower`)
+  the ``image_key`` image goes through the frozen tower once per state (under ``no_grad``,
+  batched over states) and a trained ``Linear`` projects its pooled features into
+  ``image_tokens`` ``<IMG>`` input embeddings, placed before the ``<OBS>`` ones.
 * **Actions**: continuous candidates become FAST-style tokens
   (:class:`~sva_gym.value.transformer.action_tokens.ActionTokenizer`); discrete ones plain text.
 * **Scoring N candidates**: the prompt up to ``action:`` is the same for all
@@ -38,7 +45,8 @@ bootstrap terms.
   keeps it short).
 * **Storage**: :meth:`save` writes the LoRA weights, heads, new embeddings and
   normalisation to one file, with the backbone's path and a SHA-256 of its
-  weight files; :meth:`load` refuses a missing or different backbone.
+  weight files (and the vision tower's); :meth:`load` refuses a missing or different
+  backbone or tower.
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ import inspect
 import math
 import os
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -56,7 +65,7 @@ import numpy as np
 from sva_gym.data.dataset import DatasetInfo, ValueDataset
 from sva_gym.data.pairs import preference_pairs
 from sva_gym.errors import DatasetError, import_torch
-from sva_gym.value.base import Scorer, check_loss_weights, pairwise_loss, torch_threads
+from sva_gym.value.base import Scorer, check_candidates, check_loss_weights, pairwise_loss, torch_threads
 from sva_gym.value.qmodel import QModelConfig, build_network
 from sva_gym.value.transformer.action_tokens import ACTION_END, ACTION_START, ActionTokenizer, action_token_names
 from sva_gym.value.transformer.backbone import (
@@ -71,8 +80,15 @@ from sva_gym.value.transformer.backbone import (
     load_tokenizer,
     lora_targets,
 )
-from sva_gym.value.transformer.prompts import OBS_TOKEN, VALUE_TOKEN, TransformerPrompts
-from sva_gym.value.transformer.storage import FORMAT, FORMAT_VERSION, TransformerStorage  # noqa: F401  (re-exported)
+from sva_gym.value.transformer.inputs import ObsLayout, TransformerInputs
+from sva_gym.value.transformer.prompts import IMAGE_TOKEN, OBS_TOKEN, VALUE_TOKEN, TransformerPrompts
+from sva_gym.value.transformer.storage import (  # noqa: F401  (re-exported)
+    FORMAT,
+    FORMAT_VERSION,
+    VISION_FORMAT_VERSION,
+    TransformerStorage,
+)
+from sva_gym.value.transformer.vision import VisionTower, check_vision_path
 
 __all__ = [
     "BackboneMismatchError",
@@ -90,6 +106,10 @@ class TransformerQConfig:
     model_path: str = ""  # local directory with config.json, weights and tokenizer
     obs_encoding: str = "embed"  # "embed" (projected input embeddings) or "text"
     obs_tokens: int = 4  # input embeddings per observation ("embed")
+    vision_path: str | None = None  # local directory of a vision tower (dict observations)
+    image_key: str = "image"  # the image entry the vision tower reads
+    image_tokens: int = 4  # input embeddings per image (projected tower features)
+    instruction_key: str = "instruction"  # a string entry of dict observations: the instruction
     action_encoding: str = "auto"  # "fast", "text" or "auto" (fast if continuous)
     fast_scale: float = 10.0  # quantisation scale of the action tokens
     history_len: int = 0  # executed actions shown in the prompt (0: no history section)
@@ -118,12 +138,16 @@ class TransformerQConfig:
     num_threads: int = 1
 
 
-class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
+class TransformerQModel(TransformerInputs, TransformerPrompts, TransformerStorage, Scorer):
     """An ensemble Q-model on a frozen pretrained transformer with LoRA adapters.
 
     >>> q = TransformerQModel(model_path="path/to/MiniLM", epochs=1)  # doctest: +SKIP
     >>> q.fit(dataset).predict(obs, candidates)  # doctest: +SKIP
     (array([...]), array([...]))
+
+    With a camera (dict observations ``{"image": uint8 [H, W, C], "state": [D], ...}``):
+
+    >>> q = TransformerQModel("path/to/MiniLM", vision_path="path/to/clip-vision")  # doctest: +SKIP
 
     Args:
         model_path: local directory of a Hugging Face model and its tokenizer.
@@ -133,7 +157,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
 
     kind = "TransformerQModel"
     FORMAT = FORMAT
-    VERSIONS = (FORMAT_VERSION,)
+    VERSIONS = (FORMAT_VERSION, VISION_FORMAT_VERSION)
 
     def __init__(self, model_path: str | os.PathLike | None = None, *, progress: bool = True,
                  **hyperparameters: Any):  # fmt: skip
@@ -157,8 +181,12 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
                 raise ValueError(f"unknown {name} {value!r}; expected one of {options}")
         if cfg.num_heads < 1:
             raise ValueError(f"num_heads must be >= 1, got {cfg.num_heads}")
+        if cfg.image_tokens < 1:
+            raise ValueError(f"image_tokens must be >= 1, got {cfg.image_tokens}")
         check_loss_weights(cfg.rank_loss_weight, cfg.value_loss_weight)
         cfg.model_path = str(check_model_path(cfg.model_path))
+        if cfg.vision_path is not None:
+            cfg.vision_path = str(check_vision_path(cfg.vision_path))
         self.config = cfg
         self.progress = progress
         self.info: DatasetInfo | None = None
@@ -169,6 +197,8 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
         self.action_tokenizer: ActionTokenizer | None = None
         self.tokenizer = load_tokenizer(Path(cfg.model_path))
         self._text_cache: dict[str, tuple[int, ...]] = {}
+        self.layout: ObsLayout | None = None  # how dict observations are read (None: arrays)
+        self.vision: VisionTower | None = None  # the frozen vision tower, loaded on first use
 
     # -- network ------------------------------------------------------------------------
     def _build(self) -> None:
@@ -199,6 +229,8 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
         new = [VALUE_TOKEN, OBS_TOKEN, ACTION_START, ACTION_END]
         n_act = self.action_tokenizer.vocab_size if self.action_tokenizer is not None else 0
         new += action_token_names(n_act)
+        if cfg.vision_path is not None:
+            new.append(IMAGE_TOKEN)  # last, so the rows of a model without images keep their order
         self.new_tokens = {t: self.vocab + i for i, t in enumerate(new)}
         with torch.no_grad():
             w = emb.weight.float()
@@ -208,6 +240,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
                 ids = self._text_ids(str(i - self.action_tokenizer.max_coef))
                 table[4 + i] = w[ids].mean(0)
         obs_dim = int(self.norm["obs_keep"].sum())
+        image_dim = len(self.norm["image_mean"]) if cfg.vision_path is not None else 0
         ens_cfg = QModelConfig(layers=0, members=1, num_heads=cfg.num_heads, head_hidden=cfg.head_hidden,
                                dropout=cfg.dropout)  # fmt: skip
         ensemble = build_network(ens_cfg, d).ensemble  # the heads of QModel, over d features
@@ -220,11 +253,14 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
                 self.backbone = backbone
                 self.new_embed = nn.Embedding(len(new), d, _weight=table.clone())
                 self.obs_proj = (
-                    nn.Linear(obs_dim, cfg.obs_tokens * d) if cfg.obs_encoding == "embed" else None
+                    nn.Linear(obs_dim, cfg.obs_tokens * d)
+                    if cfg.obs_encoding == "embed" and obs_dim > 0 else None
                 )
+                if image_dim:  # only then, so a model without images keeps its parameter names
+                    self.image_proj = nn.Linear(image_dim, cfg.image_tokens * d)
                 self.ensemble = ensemble
 
-            def embed(self, ids, obs_z=None):  # [b, L] (+ [b, obs_dim]) -> [b, L, d]
+            def embed(self, ids, obs_z=None, image=None):  # [b, L] (+ [b, obs_dim], [b, F]) -> [b, L, d]
                 base_ids = ids.clamp(max=owner.vocab - 1)
                 x = emb(base_ids).float()
                 is_new = ids >= owner.vocab
@@ -234,10 +270,14 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
                     slots = ids == owner.new_tokens[OBS_TOKEN]
                     proj = self.obs_proj(obs_z).view(len(ids), cfg.obs_tokens, d)
                     x = x.masked_scatter(slots[..., None], proj.to(x.dtype))
+                if image is not None:
+                    slots = ids == owner.new_tokens[IMAGE_TOKEN]
+                    proj = self.image_proj(image).view(len(ids), cfg.image_tokens, d)
+                    x = x.masked_scatter(slots[..., None], proj.to(x.dtype))
                 return x.to(dtype)
 
-            def forward(self, ids, mask, value_pos, obs_z=None):  # -> [b, B]
-                out = self.backbone(inputs_embeds=self.embed(ids, obs_z), attention_mask=mask)
+            def forward(self, ids, mask, value_pos, obs_z=None, image=None):  # -> [b, B]
+                out = self.backbone(inputs_embeds=self.embed(ids, obs_z, image), attention_mask=mask)
                 h = out.last_hidden_state[torch.arange(len(ids), device=ids.device), value_pos]
                 return self.ensemble(h.float())
 
@@ -246,9 +286,13 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
 
     def num_trainable_parameters(self) -> dict[str, int]:
         """Trainable parameter counts: ``lora``, ``heads``, ``new_tokens``, ``obs_proj``, ``total``,
-        and the frozen ``backbone`` count."""
+        and the frozen ``backbone`` count; with a vision tower also the trained ``image_proj``
+        and the frozen ``vision`` count."""
         self._require_fitted()
         out = {"lora": 0, "heads": 0, "new_tokens": 0, "obs_proj": 0, "backbone": 0}
+        if self.config.vision_path is not None:
+            out["image_proj"] = 0
+            out["vision"] = sum(p.numel() for p in self._vision().model.parameters())
         for name, p in self.net.named_parameters():
             if not p.requires_grad:
                 out["backbone"] += p.numel()
@@ -260,9 +304,12 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
                 out["new_tokens"] += p.numel()
             elif name.startswith("obs_proj."):
                 out["obs_proj"] += p.numel()
+            elif name.startswith("image_proj."):
+                out["image_proj"] += p.numel()
             else:
                 raise RuntimeError(f"unexpected trainable parameter {name}")
-        out["total"] = out["lora"] + out["heads"] + out["new_tokens"] + out["obs_proj"]
+        out["total"] = (out["lora"] + out["heads"] + out["new_tokens"] + out["obs_proj"]
+                        + out.get("image_proj", 0))
         return out
 
     def _trainable_state(self) -> dict[str, Any]:
@@ -297,8 +344,9 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
             raise RuntimeError("this TransformerQModel is already fitted; make a new one to refit")
         cfg = self.config
         self.info = dataset.info
+        self._set_layout()
         train, val = (dataset, val_dataset) if val_dataset is not None else self._split(dataset)
-        obs, act = train.obs_array(), train.action_array()
+        obs, act = self._dataset_obs(train), train.action_array()
         flat = obs.reshape(len(obs), -1)
         std = flat.std(0)
         t_mean, t_std = train.target_stats()
@@ -308,20 +356,24 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
         }  # fmt: skip
         if not self.norm["obs_keep"].any():
             self.norm["obs_keep"][:] = True
+        train_images = self._fit_images(train) if cfg.vision_path is not None else None
         if self._uses_fast():
             self.action_tokenizer = ActionTokenizer(self.info.action_shape, scale=cfg.fast_scale)
             self.action_tokenizer.fit(act)
-        instructions = Counter(s.instruction for s in train if s.instruction)
+        instructions = Counter(i for i in map(self._sample_instruction, train) if i)
         self.instruction = instructions.most_common(1)[0][0] if instructions else None
         self._build()
 
-        def encode(ds: ValueDataset):
-            z = self._obs_z(ds.obs_array())
-            seqs = [self._sample_ids(s, z[i]) for i, s in enumerate(ds)]
+        def encode(ds: ValueDataset, images=None):
+            z = self._obs_z(self._dataset_obs(ds))
+            seqs = [self._sample_ids(s, z[i], self._sample_instruction(s)) for i, s in enumerate(ds)]
             y = ((ds.targets() - t_mean) / t_std).astype(np.float32)
-            return seqs, z, torch.from_numpy(y).to(cfg.device)
+            if images is None and cfg.vision_path is not None:
+                images = self._state_images([s.obs for s in ds])
+            return seqs, z, torch.from_numpy(y).to(cfg.device), images
 
-        seqs, z, y = encode(train)
+        data = encode(train, train_images)
+        seqs, z, y, _ = data
         val_data = encode(val) if val is not None and len(val) else None
         n = len(seqs)
         gen = torch.Generator().manual_seed(cfg.seed)
@@ -349,7 +401,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
             total = 0.0
             for start in range(0, n, cfg.batch_size):
                 idx = perm[start : start + cfg.batch_size]
-                batch = self._collate([seqs[i] for i in idx], z[idx.numpy()])
+                batch = self._rows(data, idx.numpy())
                 heads = self.net(*batch)
                 target = y[idx.to(cfg.device)]
                 loss = loss_fn(heads.mean(-1), target).mean()
@@ -361,7 +413,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
                     loss = cfg.value_loss_weight * loss
                 if pairs is not None:  # as many (winner, loser) pairs as the batch has samples
                     pick = pairs[torch.randint(len(pairs), (len(idx),), generator=gen)].reshape(-1)
-                    duel = self.net(*self._collate([seqs[i] for i in pick.tolist()], z[pick.numpy()]))
+                    duel = self.net(*self._rows(data, pick.numpy()))
                     duel = duel.reshape(len(idx), 2, -1)
                     loss = loss + cfg.rank_loss_weight * pairwise_loss(duel[:, 0], duel[:, 1])
                 opt.zero_grad(set_to_none=True)
@@ -373,7 +425,7 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
                 bar.update(1)
             record = {"epoch": epoch, "train_loss": total / n}
             if val_data is not None:
-                record["val_loss"] = self._val_loss(*val_data, loss_fn)
+                record["val_loss"] = self._val_loss(val_data, loss_fn)
             metric = record.get("val_loss", record["train_loss"])
             self.history.append(record)
             bar.set_postfix({k: f"{v:.4f}" for k, v in record.items() if k != "epoch"})
@@ -385,15 +437,25 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
         self.net.eval()
         return self
 
-    def _val_loss(self, seqs, z, y, loss_fn) -> float:
+    def _rows(self, data, rows: np.ndarray):
+        """The collated batch of rows ``rows`` of encoded ``(seqs, z, y, images)``."""
+        torch = import_torch()
+        seqs, z, _, images = data
+        image = None
+        if images is not None:
+            sidx, feats = images
+            image = feats[torch.from_numpy(sidx[rows]).to(feats.device)]
+        return self._collate([seqs[i] for i in rows], z[rows], image)
+
+    def _val_loss(self, data, loss_fn) -> float:
         torch = import_torch()
         self.net.eval()
         out = []
         with torch.no_grad():
-            for start in range(0, len(seqs), 32):
-                sl = slice(start, start + 32)
-                out.append(self.net(*self._collate(seqs[sl], z[sl])).mean(-1))
-        return float(loss_fn(torch.cat(out), y).mean())
+            for start in range(0, len(data[0]), 32):
+                rows = np.arange(start, min(start + 32, len(data[0])))
+                out.append(self.net(*self._rows(data, rows)).mean(-1))
+        return float(loss_fn(torch.cat(out), data[2]).mean())
 
     # -- inference ----------------------------------------------------------------------
     def predict_heads(self, obs: Any, candidates: Any, *, instruction: str | None = None,
@@ -401,37 +463,52 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
         """``[B, N]`` per-head Q-values (target units) of ``N`` candidates in one state.
 
         Args:
-            obs: one observation, ``[*obs_shape]``.
+            obs: one observation, ``[*obs_shape]``, or a dict observation of the layout the
+                model was fitted on (its image goes through the vision tower once).
             candidates: ``[N, *action_shape]``.
-            instruction: the language instruction (default: ``self.instruction``, the
-                most common one in the training set).
+            instruction: the language instruction (default: the observation's instruction
+                entry, else ``self.instruction``, the most common one in the training set).
             history: the last executed actions ``[k, *action_shape]`` (used when
                 ``history_len > 0``).
         """
         torch = import_torch()
-        obs, cands = self._state_inputs(obs, candidates)
-        instruction = self.instruction if instruction is None else instruction
-        z = self._obs_z(obs[None])
+        if self.layout is None:
+            vec, cands = self._state_inputs(obs, candidates)
+            vec = vec[None]
+        else:
+            self._require_fitted()
+            vec = self._vectors([obs])
+            cands = np.asarray(candidates, np.float64)
+            check_candidates(cands, self.info.action_shape, self.kind)
+            self._check("candidates", cands.shape[1:], self.info.action_shape)
+        instruction = self._instruction(obs, instruction)
+        z = self._obs_z(vec)
         prefix = self._prefix_ids(z[0], instruction, history)
         suffixes = [row + [self.new_tokens[VALUE_TOKEN]] for row in self._action_ids(cands)]
         with torch_threads(self.config.num_threads), torch.no_grad():
+            image = None  # [1, F]: one tower call for the N candidates
+            if self.config.vision_path is not None:
+                image = self._image_features(self.layout.image(obs)[None])
             if self.is_decoder and self.config.kv_cache:
-                h = self._score_cached(prefix, suffixes, z)
+                h = self._score_cached(prefix, suffixes, z, image)
             else:
                 zs = np.repeat(z, len(cands), axis=0)
-                h = self.net(*self._collate([prefix + s for s in suffixes], zs))
+                images = None if image is None else image.expand(len(cands), -1)
+                h = self.net(*self._collate([prefix + s for s in suffixes], zs, images))
         return self._denorm(h)
 
-    def _score_cached(self, prefix: list[int], suffixes: list[list[int]], z: np.ndarray):
+    def _score_cached(self, prefix: list[int], suffixes: list[list[int]], z: np.ndarray,
+                      image=None):  # fmt: skip
         """Decoder scoring: the prefix once with a key/value cache, then all suffixes."""
         torch = import_torch()
         net = self.net
         dev = self.config.device
         ids = torch.tensor([prefix], device=dev)
-        out = net.backbone(inputs_embeds=net.embed(ids, torch.from_numpy(z).to(dev)), use_cache=True)
+        out = net.backbone(inputs_embeds=net.embed(ids, torch.from_numpy(z).to(dev), image),
+                           use_cache=True)  # fmt: skip
         cache = getattr(out, "cache", None) or out.past_key_values
         cache.batch_repeat_interleave(len(suffixes))
-        s_ids, _, value_pos, _ = self._collate(suffixes, np.zeros((len(suffixes), 0), np.float32))
+        s_ids, _, value_pos, _, _ = self._collate(suffixes, np.zeros((len(suffixes), 0), np.float32))
         p, s = len(prefix), s_ids.shape[1]
         self._check_length(p + s)
         out = net.backbone(
@@ -453,20 +530,38 @@ class TransformerQModel(TransformerPrompts, TransformerStorage, Scorer):
 
     def predict_batch(self, obs: Any, actions: Any, *, instruction: str | None = None,
                       batch_size: int = 64) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-        """Ensemble ``(mean [N], std [N])`` for ``N`` (observation, action) pairs."""
+        """Ensemble ``(mean [N], std [N])`` for ``N`` (observation, action) pairs.
+
+        ``obs`` is ``[N, *obs_shape]``, or a sequence of ``N`` dict observations: then the image
+        of each distinct state goes through the vision tower once (``batch_size`` per call).
+        """
         torch = import_torch()
-        obs, actions = self._pair_inputs(obs, actions)
-        instruction = self.instruction if instruction is None else instruction
-        z = self._obs_z(obs)
+        if self.layout is None:
+            obs, actions = self._pair_inputs(obs, actions)
+            vec, instr = obs, [self._instruction(None, instruction)] * len(obs)
+        else:
+            self._require_fitted()
+            actions = np.asarray(actions, np.float64)
+            if isinstance(obs, Mapping) or len(obs) != len(actions) or len(obs) == 0:
+                raise ValueError(
+                    f"{self.kind}.predict_batch needs a sequence of N >= 1 dict observations and "
+                    f"as many actions, got {type(obs).__name__} and actions of shape {actions.shape}"
+                )
+            self._check("actions", actions.shape[1:], self.info.action_shape)
+            vec = self._vectors(obs)
+            instr = [self._instruction(o, instruction) for o in obs]
+        z = self._obs_z(vec)
         seqs = [
-            self._prefix_ids(z[i], instruction, None) + act + [self.new_tokens[VALUE_TOKEN]]
+            self._prefix_ids(z[i], instr[i], None) + act + [self.new_tokens[VALUE_TOKEN]]
             for i, act in enumerate(self._action_ids(actions))
         ]
         out = []
         with torch_threads(self.config.num_threads), torch.no_grad():
+            data = (seqs, z, None, None)
+            if self.config.vision_path is not None:
+                data = (seqs, z, None, self._state_images(list(obs), batch_size))
             for start in range(0, len(seqs), batch_size):
-                sl = slice(start, start + batch_size)
-                out.append(self.net(*self._collate(seqs[sl], z[sl])))
+                out.append(self.net(*self._rows(data, np.arange(start, min(start + batch_size, len(seqs))))))
         h = self._denorm(torch.cat(out))
         return h.mean(0), h.std(0)
 

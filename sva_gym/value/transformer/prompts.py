@@ -2,14 +2,15 @@
 
 One prompt per candidate::
 
-    [CLS] task: <instruction> observation: <OBS> x k   history: <ACT> .. </ACT> ...
+    [CLS] task: <instruction> observation: [<IMG> x m] <OBS> x k   history: <ACT> .. </ACT> ...
           action: <ACT> <ACT_i> ... </ACT> <VALUE>
 
 :class:`TransformerPrompts` builds them for :class:`~sva_gym.value.transformer.model.TransformerQModel`:
-the normalised observation (``<OBS>`` slots for the ``embed`` encoding, compact
-integers for ``text``), the actions (FAST-style ``<ACT_i>`` tokens for continuous
-candidates, text otherwise), the shared prefix up to ``action:``, and the padded
-batch of id rows with the position of each ``<VALUE>``.
+the image (``<IMG>`` slots for the projected vision-tower features, with a tower only),
+the normalised observation (``<OBS>`` slots for the ``embed`` encoding, compact integers
+for ``text``; none when a dict observation has no vector entry), the actions (FAST-style
+``<ACT_i>`` tokens for continuous candidates, text otherwise), the shared prefix up to
+``action:``, and the padded batch of id rows with the position of each ``<VALUE>``.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from sva_gym.data.dataset import Sample
 from sva_gym.errors import import_torch
 from sva_gym.value.transformer.action_tokens import ACTION_END, ACTION_START, discrete_action_text
 
-__all__ = ["OBS_TOKEN", "VALUE_TOKEN", "TransformerPrompts"]
+__all__ = ["IMAGE_TOKEN", "OBS_TOKEN", "VALUE_TOKEN", "TransformerPrompts"]
 
-VALUE_TOKEN, OBS_TOKEN = "<VALUE>", "<OBS>"
+VALUE_TOKEN, OBS_TOKEN, IMAGE_TOKEN = "<VALUE>", "<OBS>", "<IMG>"
 
 
 class TransformerPrompts:
@@ -70,8 +71,11 @@ class TransformerPrompts:
         if instruction:
             ids += self._text_ids(f"task: {instruction}")
         ids += self._text_ids("observation:")
+        if self.config.vision_path is not None:
+            ids += [self.new_tokens[IMAGE_TOKEN]] * self.config.image_tokens
         if self.config.obs_encoding == "embed":
-            ids += [self.new_tokens[OBS_TOKEN]] * self.config.obs_tokens
+            if obs_z.size:
+                ids += [self.new_tokens[OBS_TOKEN]] * self.config.obs_tokens
         else:
             ints = np.clip(np.rint(10 * obs_z), -99, 99).astype(int)
             ids += list(tok(" ".join(map(str, ints)), add_special_tokens=False)["input_ids"])
@@ -85,8 +89,10 @@ class TransformerPrompts:
         ids += self._text_ids("action:")
         return ids
 
-    def _sample_ids(self, s: Sample, obs_z: np.ndarray) -> list[int]:
-        prefix = self._prefix_ids(obs_z, s.instruction, s.history)
+    def _sample_ids(self, s: Sample, obs_z: np.ndarray, instruction: str | None = None) -> list[int]:
+        """A sample's prompt; ``instruction`` (default: the sample's own) in the task section."""
+        prefix = self._prefix_ids(obs_z, instruction if instruction is not None else s.instruction,
+                                  s.history)  # fmt: skip
         return prefix + self._action_ids(np.asarray(s.action, np.float64)[None])[0] + [
             self.new_tokens[VALUE_TOKEN]]  # fmt: skip
 
@@ -97,7 +103,9 @@ class TransformerPrompts:
                 "use obs_encoding='embed', a shorter history_len or a shorter instruction"
             )
 
-    def _collate(self, seqs: list[list[int]], obs_z: np.ndarray):
+    def _collate(self, seqs: list[list[int]], obs_z: np.ndarray, image=None):
+        """``(ids, mask, value_pos, obs_z, image)`` tensors of padded rows; ``image``: ``[b, F]``
+        projected into the ``<IMG>`` slots (a tensor, or ``None``)."""
         torch = import_torch()
         length = max(map(len, seqs))
         self._check_length(length)
@@ -109,4 +117,4 @@ class TransformerPrompts:
             mask[i, : len(s)] = 1
         value_pos = torch.tensor([len(s) - 1 for s in seqs])
         dev = self.config.device
-        return ids.to(dev), mask.to(dev), value_pos.to(dev), torch.from_numpy(obs_z).to(dev)
+        return ids.to(dev), mask.to(dev), value_pos.to(dev), torch.from_numpy(obs_z).to(dev), image
