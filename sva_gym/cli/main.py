@@ -229,7 +229,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
     try:
         sm = run_jobs(jobs, args.out, workers=args.workers, backend=args.backend,
                       address=args.address, progress=not args.quiet, max_retries=args.max_retries,
-                      lockstep=args.lockstep)
+                      lockstep=args.lockstep, policy_server=args.policy_server)
     except KeyboardInterrupt:
         return 130
     rate = sm.session_env_steps / max(sm.session_cpu_seconds, 1e-9)
@@ -667,6 +667,10 @@ def _parser(preset: Any = None) -> argparse.ArgumentParser:
                    help="each worker searches up to K consecutive jobs of one task together, their "
                    "policy calls batched (one sample_batch call per round); for a policy that draws from "
                    "its own seeded stream, the same shards as without it (default 1: one job at a time)")
+    s.add_argument("--policy-server", action="store_true",
+                   help="one process holds the policy (e.g. on the GPU) and serves the sample "
+                   "requests of every worker, merging those waiting at once into one sample_batch "
+                   "call; needs a policy with sample_batch and new_stream (process pool or --workers 0)")
     s.add_argument("--backend", choices=("process", "ray"), default="process",
                    help="local process pool, or Ray tasks (pip install \"sva-gym[ray]\")")
     s.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")

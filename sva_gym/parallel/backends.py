@@ -63,20 +63,21 @@ class _WorkerDied(Exception):
 
 
 def _run_inline(
-    jobs: list[JobSpec], *, progress_dir: str | None = None, lockstep: int = 1, **_: Any
+    jobs: list[JobSpec], *, progress_dir: str | None = None, lockstep: int = 1,
+    policy_server: Any = None, **_: Any
 ) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     if lockstep > 1:
         for batch in lockstep_batches(jobs, lockstep):
-            yield from run_job_batch(batch, progress_dir)
+            yield from run_job_batch(batch, progress_dir, policy_server)
         return
     for job in jobs:
-        yield run_job(job, progress_dir)
+        yield run_job(job, progress_dir, policy_server)
 
 
 def _run_process_pool(
     jobs: list[JobSpec], *, workers: int, max_retries: int, pid_dir: str | None,
     mp_context: str, log: Callable[[str], None], progress_dir: str | None = None, lockstep: int = 1,
-    **_: Any,
+    policy_server: Any = None, **_: Any,
 ) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -92,8 +93,9 @@ def _run_process_pool(
         units = [[job] for job in pending] if lockstep <= 1 else lockstep_batches(pending, lockstep)
         pool = ProcessPoolExecutor(max_workers=min(workers, len(units)), mp_context=ctx,
                                    initializer=_worker_init, initargs=(os.getpid(), pid_dir))
-        futures = {(pool.submit(run_job, unit[0], progress_dir) if lockstep <= 1
-                    else pool.submit(run_job_batch, unit, progress_dir)): unit for unit in units}
+        futures = {(pool.submit(run_job, unit[0], progress_dir, policy_server) if lockstep <= 1
+                    else pool.submit(run_job_batch, unit, progress_dir, policy_server)): unit
+                   for unit in units}
         pending = []
         broken = False
         try:

@@ -36,6 +36,7 @@ __all__ = [
     "preflight_job",
     "run_job",
     "run_job_batch",
+    "seed_globals",
 ]
 
 def _whole(value: Any) -> bool:
@@ -205,7 +206,7 @@ class JobOutput:
     pid: int = 0
 
 
-def _seed_globals(seed: int) -> None:
+def seed_globals(seed: int) -> None:
     """Seed the process-global generators that env and policy factories may draw from.
 
     Found necessary: ``make_metaworld(seed=None)`` draws Meta-World's task list from
@@ -319,18 +320,37 @@ def _invalid_action(wrapper: Any, why: BaseException) -> PolicyError | None:
     return None
 
 
-def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
+def _job_policy(job: JobSpec, env: Any, policy_server: Any) -> Any:
+    """The job's policy: made by its factory here, or the policy server's for it."""
+    from sva_gym.parallel.factories import make_policy
+
+    if policy_server is None:
+        return make_policy(job.policy, env)
+    return policy_server.policy(job.policy, job.env, job.env_kwargs, build_seed=job.job_policy_seed())
+
+
+def _close_policy(policy: Any, policy_server: Any) -> None:
+    """Free what a policy server's policy holds in the server (its streams)."""
+    if policy_server is not None and policy is not None:
+        with contextlib.suppress(Exception):
+            policy.close()
+
+
+def run_job(job: JobSpec, progress_dir: str | None = None, policy_server: Any = None) -> JobOutput:
     """Build the job's env and policy, run its searched episode, return the samples.
 
     With ``progress_dir``, the job's simulated env steps so far are written to
     ``<progress_dir>/<job name>`` about once a second (for the driver's progress bar).
+    With ``policy_server`` (a :class:`~sva_gym.parallel.policy_server.ServerAddress`), the
+    policy is the server's (:class:`~sva_gym.parallel.policy_server.RemotePolicy`), seeded and
+    called as the job's own policy would be.
 
     Never raises for a failure of the env or the policy: those come back as
     ``status="error"`` (with the traceback, and the observation a policy raised
     on) or ``"env_failed"`` (every root candidate failed: the episode stops there).
     """
     from sva_gym.data.dataset import ValueDataset
-    from sva_gym.parallel.factories import make_env, make_policy
+    from sva_gym.parallel.factories import make_env
     from sva_gym.search.wrapper import SearchWrapper, search_episode
     from sva_gym.sim.rollout import Episode, success_fn
 
@@ -340,11 +360,13 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
            f"task={job.task} seed={job.seed} policy={job.policy} "
            f"policy_seed={job.job_policy_seed()} pid={os.getpid()}"]
     out = JobOutput(job.index, "ok", log=log, pid=os.getpid())
-    wrapper = None
+    wrapper = policy = None
     try:
-        _seed_globals(job.job_policy_seed())
+        seed_globals(job.job_policy_seed())
         env = make_env(job.env, job.env_kwargs)
-        policy = make_policy(job.policy, env)
+        policy = _job_policy(job, env, policy_server)
+        if policy_server is not None:
+            log.append(f"policy served by the policy server at {policy_server.path}")
         seed_policy(policy, job.job_policy_seed())
         wrapper = SearchWrapper.from_config(env, policy, s, dataset=ValueDataset(), task=job.task)
         wrapper.episode = job.index - 1  # reset() makes it job.index
@@ -389,6 +411,7 @@ def run_job(job: JobSpec, progress_dir: str | None = None) -> JobOutput:
                    f"search {st.search_seconds:.3f} s (env {st.step_seconds:.3f} s, policy "
                    f"{st.policy_seconds:.3f} s, bookkeeping {st.bookkeeping_seconds:.3f} s), "
                    f"{st.failed_branches} failed branches {st.failure_reasons}")
+    _close_policy(policy, policy_server)
     out.wall_seconds = time.perf_counter() - t0
     out.cpu_seconds = time.process_time() - c0
     return out
@@ -416,7 +439,8 @@ def lockstep_batches(jobs: Sequence[JobSpec], size: int) -> list[list[JobSpec]]:
     return out
 
 
-def run_job_batch(jobs: Sequence[JobSpec], progress_dir: str | None = None) -> list[JobOutput]:
+def run_job_batch(jobs: Sequence[JobSpec], progress_dir: str | None = None,
+                  policy_server: Any = None) -> list[JobOutput]:
     """Run several jobs' episodes together in one :class:`~sva_gym.search.lockstep.LockstepSearch`,
     the policy requests of all their searches served by one batched call per round.
 
@@ -432,29 +456,31 @@ def run_job_batch(jobs: Sequence[JobSpec], progress_dir: str | None = None) -> l
     A job whose every root candidate failed, and every job of a batch in which anything
     raised, is run again on its own by :func:`run_job`, so its status, error and log are what
     :func:`run_job` reports. ``wall_seconds`` and ``cpu_seconds`` are the batch's, shared out
-    evenly; progress files are not written.
+    evenly; progress files are not written. ``policy_server``: as for :func:`run_job` (the
+    server's policy is a ``BatchedPolicy``, so one serves the batch).
     """
     from sva_gym.data.dataset import ValueDataset
-    from sva_gym.parallel.factories import make_env, make_policy
+    from sva_gym.parallel.factories import make_env
     from sva_gym.search.lockstep import LockstepSearch
     from sva_gym.sim.rollout import Episode, success_fn
 
     jobs = list(jobs)
     if len(jobs) == 1:
-        return [run_job(jobs[0], progress_dir)]
+        return [run_job(jobs[0], progress_dir, policy_server)]
     if len({_batch_key(j) for j in jobs}) > 1:
         raise ValueError("a lockstep batch holds jobs of one env, task, policy and settings "
                          "(see lockstep_batches)")
     t0, c0 = time.perf_counter(), time.process_time()
     s = jobs[0].settings
+    envs: list[Any] = []
+    policies: list[Any] = []
     try:
-        envs, policies = [], []
         shared = False
         for job in jobs:
-            _seed_globals(job.job_policy_seed())
+            seed_globals(job.job_policy_seed())
             envs.append(make_env(job.env, job.env_kwargs))
             if not shared:
-                policies.append(make_policy(job.policy, envs[-1]))
+                policies.append(_job_policy(job, envs[-1], policy_server))
                 first = policies[0]
                 shared = callable(getattr(first, "sample_batch", None)) and callable(
                     getattr(first, "new_stream", None))
@@ -485,13 +511,17 @@ def run_job_batch(jobs: Sequence[JobSpec], progress_dir: str | None = None) -> l
                 ep.decisions += 1
                 ep.extra["info_success"] = ep.extra["info_success"] or info["chunk_success"]
     except Exception:  # noqa: BLE001 - every job again on its own: run_job reports what failed
-        return [run_job(job, progress_dir) for job in jobs]
+        for policy in policies:
+            _close_policy(policy, policy_server)
+        return [run_job(job, progress_dir, policy_server) for job in jobs]
+    for policy in policies:
+        _close_policy(policy, policy_server)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     st = search.stats
     outs = []
     for k, (job, w, ep) in enumerate(zip(jobs, search.wrappers, eps, strict=True)):
         if k in again:
-            outs.append(run_job(job, progress_dir))
+            outs.append(run_job(job, progress_dir, policy_server))
             continue
         ep.success = bool(success_fn(s.success)(ep))
         episode = {"seed": job.seed, "success": ep.success, "return": ep.episode_return,
@@ -501,7 +531,8 @@ def run_job_batch(jobs: Sequence[JobSpec], progress_dir: str | None = None) -> l
                f"task={job.task} seed={job.seed} policy={job.policy} "
                f"policy_seed={job.job_policy_seed()} pid={os.getpid()}",
                f"lockstep batch of {len(jobs)} jobs ({', '.join(j.name for j in jobs)}), "
-               f"{'one batched policy' if shared else 'one policy per job'}: {st.rounds} rounds, "
+               f"{'one batched policy' if shared else 'one policy per job'}"
+               f"{' (served by the policy server)' if policy_server is not None else ''}: {st.rounds} rounds, "
                f"{st.policy_calls} policy calls for {st.policy_items} requests, "
                f"{st.policy_seconds:.3f} s in the policy, {st.search_seconds:.3f} s searching",
                f"episode: {json.dumps(episode)}; {len(w.dataset)} samples"]

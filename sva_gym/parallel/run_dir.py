@@ -334,6 +334,7 @@ def run_jobs(
     config: dict[str, Any] | None = None,
     echo: Callable[[str], None] | None = None,
     lockstep: int = 1,
+    policy_server: bool = False,
 ) -> RunSummary:
     """Run ``jobs`` into the dataset directory ``out``, resuming what an earlier run left.
 
@@ -355,6 +356,13 @@ def run_jobs(
             (:func:`~sva_gym.parallel.jobs.run_job_batch` says when the samples are exactly
             those of separate jobs): one process-pool task, one Ray task, or (``workers=0``)
             one batch in this process.
+        policy_server: start one :class:`~sva_gym.parallel.policy_server.PolicyServer` process
+            that holds the policy (one per distinct policy, env and env kwargs, built once) and
+            serves the ``sample`` requests of every worker, merging those waiting at once into
+            one ``sample_batch`` call. The policy must be a
+            :class:`~sva_gym.protocols.BatchedPolicy`; the dataset is the one the workers' own
+            policies give under the same condition as ``lockstep``'s. The process pool and the
+            in-process run support it, Ray does not.
 
     Returns:
         A :class:`RunSummary`. Jobs that raised are listed in ``failed`` (their logs
@@ -386,6 +394,9 @@ def run_jobs(
         raise ValueError(f"unknown backend {backend!r}; expected one of 'process', 'ray'")
     if isinstance(lockstep, bool) or not isinstance(lockstep, int) or lockstep < 1:
         raise ValueError(f"lockstep must be a whole number >= 1, got {lockstep!r}")
+    if policy_server and backend == "ray" and workers > 0:
+        raise ValueError("policy_server runs with the process pool or in this process (workers=0); "
+                         "Ray workers call their own policies")
     root = Path(out)
     # every check that can fail on bad input runs before anything under ``out`` is created
     _check_out(root)
@@ -393,12 +404,19 @@ def run_jobs(
     todo = jobs if probe.compare_config(jobs) is None else probe.pending(jobs)
     if todo:  # build one env and policy (no search): a bad env, task or policy fails here
         preflight_job(todo[0])
-    run = _RunDir(root)
-    run.lock()
+    server = _start_server(todo[0]) if policy_server and todo else None
+    try:
+        run = _RunDir(root)
+        run.lock()
+    except BaseException:
+        if server is not None:
+            server.close()
+        raise
     t_start = time.perf_counter()
     try:
         legacy = run.check_config(jobs, {"backend": backend, "workers": workers,
                                         **({"lockstep": lockstep} if lockstep > 1 else {}),
+                                        **({"policy_server": True} if policy_server else {}),
                                         **(config or {})})
         run.clean_partial(jobs, legacy=legacy)
         records = {j.index: run.read_record(j.index) for j in jobs}
@@ -433,6 +451,7 @@ def run_jobs(
             pending, workers=max(workers, 1), max_retries=max_retries, address=address,
             pid_dir=str(run.root / "workers"), mp_context=mp_context,
             progress_dir=str(progress_dir), log=say, lockstep=lockstep,
+            policy_server=None if server is None else server.address,
         )
         t_session = time.perf_counter()
         try:
@@ -500,7 +519,23 @@ def run_jobs(
                            json.dumps(summary.to_json(), indent=1, sort_keys=True) + "\n")
         return summary
     finally:
+        if server is not None:
+            server.close()
         run.unlock()
+
+
+def _start_server(job: JobSpec) -> Any:
+    """A :class:`~sva_gym.parallel.policy_server.PolicyServer` that has built ``job``'s policy
+    (so a policy it cannot serve fails here, before any job runs)."""
+    from sva_gym.parallel.policy_server import PolicyServer
+
+    server = PolicyServer()
+    try:
+        server.address.policy(job.policy, job.env, job.env_kwargs, build_seed=job.job_policy_seed()).close()
+    except BaseException:
+        server.close()
+        raise
+    return server
 
 
 def _running_steps(progress: Path) -> int:
