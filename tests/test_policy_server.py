@@ -167,3 +167,10 @@ def test_cli_search_with_the_policy_server_writes_the_same_dataset(tmp_path):
     assert search(tmp_path / "ref") == 0
     assert search(tmp_path / "served", "--policy-server", "--lockstep", "2") == 0
     assert shard_bytes(tmp_path / "served") == shard_bytes(tmp_path / "ref")
+
+
+def test_a_forked_worker_makes_its_own_connection(tmp_path):
+    jobs = make_jobs("CartPole-v1", CARTPOLE_POLICY, range(3), env_kwargs={"max_episode_steps": 30}, settings=TINY)
+    ref = run_jobs(jobs, tmp_path / "ref", workers=0, progress=False)
+    forked = run_jobs(jobs, tmp_path / "fork", workers=2, progress=False, policy_server=True, mp_context="fork")
+    assert forked.complete and shard_bytes(tmp_path / "fork") == shard_bytes(tmp_path / "ref") and ref.samples

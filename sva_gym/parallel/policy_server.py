@@ -257,6 +257,10 @@ class PolicyServer:
             if self._process.is_alive():
                 self._process.kill()
                 self._process.join(timeout=5)
+        pid, conn = _CONNECTIONS.pop(self.address.path, (None, None))
+        if conn is not None and pid == os.getpid():
+            with contextlib.suppress(OSError):
+                conn.close()
         shutil.rmtree(self._dir, ignore_errors=True)
 
     def __enter__(self) -> PolicyServer:
@@ -269,7 +273,7 @@ class PolicyServer:
 # ---------------------------------------------------------------------------------- the client
 
 
-_CONNECTIONS: dict[str, Any] = {}  # one connection per server per worker process
+_CONNECTIONS: dict[str, tuple[int, Any]] = {}  # per server: (this process's id, its connection)
 
 
 @dataclass(frozen=True)
@@ -281,12 +285,12 @@ class ServerAddress:
 
     def connection(self) -> Any:
         """This process's connection to the server (made on first use)."""
-        conn = _CONNECTIONS.get(self.path)
-        if conn is None or conn.closed:
+        pid, conn = _CONNECTIONS.get(self.path, (None, None))
+        if conn is None or conn.closed or pid != os.getpid():  # a forked child makes its own
             from multiprocessing.connection import Client
 
             conn = Client(self.path, family="AF_UNIX", authkey=self.authkey)
-            _CONNECTIONS[self.path] = conn
+            _CONNECTIONS[self.path] = (os.getpid(), conn)
         return conn
 
     def policy(self, policy_spec: str, env_spec: str, env_kwargs: dict[str, Any] | None = None, *,
