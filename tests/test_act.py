@@ -1,5 +1,7 @@
 """BestOfNPolicy: every score term, and Q beats prior when it should."""
 
+from collections.abc import Mapping
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -250,6 +252,39 @@ def test_act_batch_scores_each_env_with_its_own_history():
     assert got.tolist() == [2, 2]  # the larger of Counting's first two draws, (1, 2) and (2, 0)
     assert q.seen == [[2, 0], []]
     assert bon.recent_history().tolist() == [1]  # act_batch leaves the policy's own history alone
+
+
+class _ReadOnlyObs(Mapping):
+    """A dict-like observation that is not a ``dict`` (as camera wrappers' lazy ones are)."""
+
+    def __init__(self, **items):
+        self._items = items
+
+    def __getitem__(self, key):
+        return self._items[key]
+
+    def __iter__(self):
+        return iter(self._items)
+
+    def __len__(self):
+        return len(self._items)
+
+
+class _StateBowlQ(BowlQ):
+    def predict(self, obs, candidates):
+        return super().predict(np.asarray(obs["state"]), candidates)
+
+
+def test_act_batch_scores_mapping_observations_env_by_env():
+    pi = sva_gym.GaussianPolicy(lambda o: np.asarray(o["state"][:2]) * 0.1, sigma=0.6, low=-1, high=1)
+    obs = [_ReadOnlyObs(state=o) for o in OBS[:4]]
+    q = _StateBowlQ()
+    bon = sva_gym.BestOfNPolicy(pi, q, n=8, margin=0.0)
+    got = bon.act_batch(obs, streams=[pi.new_stream(s) for s in range(4)])
+    assert (q.calls, q.batch_calls) == (4, 0)  # a Mapping is never stacked into an array
+    for o, seed, g in zip(obs, range(4), got, strict=True):
+        pi.seed(seed)
+        np.testing.assert_array_equal(g, bon.act(o))
 
 
 def test_act_batch_with_a_real_qmodel_equals_act():

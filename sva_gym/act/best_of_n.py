@@ -26,7 +26,7 @@ import math
 import numbers
 import warnings
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -357,7 +357,7 @@ class BestOfNPolicy:
         """``(mean [N], std [N])`` per env: one ``predict_batch`` call where the Q-model has one
         and takes neither history nor dict observations, else ``predict`` env by env."""
         batched = getattr(self.q_model, "predict_batch", None)
-        if self.history_len or not callable(batched) or any(isinstance(o, dict) for o in obs_batch):
+        if self.history_len or not callable(batched) or any(isinstance(o, Mapping) for o in obs_batch):
             hist = list(histories) if self.history_len else [None] * len(obs_batch)  # type: ignore[arg-type]
             return [self._predict(obs, c, h) for obs, c, h in zip(obs_batch, cands, hist, strict=True)]
         obs_rows = np.concatenate([np.broadcast_to(np.asarray(o), (len(c), *np.shape(o)))
