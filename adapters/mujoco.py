@@ -83,8 +83,8 @@ class Physics:
     :data:`MERGE_GAP` is one span, the arrays in between (``qM``, ``qLD``, ...)
     coming along, and wide gaps (Meta-World's 136 KB ``bvh_active``, written by
     collision detection for the renderer) are left out. A snapshot is then one
-    ``np.concatenate`` of 1-3 spans plus ``data.time``, and a restore one slice
-    assignment per span: the same bytes ``mj_getState`` / ``mj_setState`` would copy
+    ``b"".join`` of 1-3 spans (an immutable ``bytes``) plus ``data.time``, and a restore
+    one ``memoryview`` assignment per span: the same bytes ``mj_getState`` / ``mj_setState`` would copy
     for the integration state, without a second pass for the derived arrays. If the
     layout is not as expected (a field outside the buffer), the integration state
     goes through ``mj_getState`` / ``mj_setState`` and the derived arrays are copied
@@ -119,15 +119,20 @@ class Physics:
             offsets = np.cumsum([0] + [e - s for s, e in runs])
             self.slices = tuple(slice(int(a), int(b)) for a, b in zip(offsets[:-1], offsets[1:], strict=True))
             self.nbytes = int(offsets[-1])
+            self.bytes_views = tuple(memoryview(v) for v in self.views)  # written from bytes in one call
+            self.whole = self.bytes_views[0] if len(runs) == 1 else None
         else:  # pragma: no cover - a future MuJoCo with another layout
-            self.runs, self.slices, self.nbytes = (), (), 0
+            self.runs, self.slices, self.nbytes, self.bytes_views, self.whole = (), (), 0, (), None
             self.views = tuple(v for f, v in views.items() if f in DERIVED_FIELDS)
 
     def get(self) -> tuple[Any, Any]:
-        """A fresh copy of the state: ``(spans, time)``, or ``(integration state, derived arrays)``."""
+        """A fresh copy of the state: ``(spans, time)``, or ``(integration state, derived arrays)``.
+
+        The spans are one immutable ``bytes`` (``b"".join`` of the span views: one copy, no
+        array to build), so a snapshot cannot be changed by whoever holds it.
+        """
         if self.raw:
-            views = self.views
-            return (np.concatenate(views) if len(views) > 1 else views[0].copy()), self.data.time
+            return b"".join(self.views), self.data.time
         state = np.empty(self.size)  # pragma: no cover - the fallback layout
         mujoco.mj_getState(self.model, self.data, state, STATE_SPEC)
         return state, tuple(v.copy() for v in self.views)
@@ -136,7 +141,11 @@ class Physics:
         """Write a :meth:`get` result back in place (no ``mj_forward``)."""
         if self.raw:
             buf, self.data.time = saved
-            for view, part in zip(self.views, self.slices, strict=True):
+            if self.whole is not None:  # one span: one memcpy
+                self.whole[:] = buf
+                return
+            buf = memoryview(buf)
+            for view, part in zip(self.bytes_views, self.slices, strict=True):
                 view[:] = buf[part]
             return
         state, derived = saved  # pragma: no cover - the fallback layout
@@ -144,12 +153,22 @@ class Physics:
         for view, value in zip(self.views, derived, strict=True):
             np.copyto(view, value)
 
+    def covers(self, value: np.ndarray) -> bool:
+        """Whether the bytes of array ``value`` all lie in the spans :meth:`get` copies (a view
+        into ``mjData``'s buffer, such as Meta-World's ``init_left_pad``): restoring the
+        physics restores it."""
+        if not self.raw or not isinstance(value, np.ndarray) or not value.flags.c_contiguous:
+            return False
+        start = value.__array_interface__["data"][0]
+        return any(s <= start and start + value.nbytes <= e for s, e in self.runs)
+
     def field(self, saved: tuple[Any, Any], name: str) -> np.ndarray:
-        """The bytes of field ``name`` (a saved array) inside a :meth:`get` result (for tests)."""
+        """The bytes of field ``name`` (a saved array) inside a :meth:`get` result (for tests;
+        writable when the spans are a ``bytearray``)."""
         start, end = self.fields[name]
         for (s, e), part in zip(self.runs, self.slices, strict=True):
             if s <= start and end <= e:
-                return saved[0][part][start - s : end - s]
+                return np.frombuffer(saved[0], np.uint8)[part][start - s : end - s]
         raise KeyError(name)
 
 
@@ -180,7 +199,7 @@ class MujocoState:
         self.physics, self.attributes = physics, attributes
 
     def __repr__(self) -> str:
-        return f"MujocoState(physics=[{self.physics[0].size}], attributes={len(self.attributes.as_dict())})"
+        return f"MujocoState(physics=[{len(self.physics[0])}], attributes={len(self.attributes.as_dict())})"
 
 
 # Handles and objects, never per-step state; the RNG is saved by sva_gym.snapshot.
@@ -217,11 +236,14 @@ class MujocoAdapter:
     name = "mujoco"
     skip: tuple[str, ...] = SKIP  # attributes that are objects or configuration, never per-step state
 
+    def __init__(self) -> None:
+        self._skip = frozenset(self.skip)  # what AttributeSnapshot.take looks its plan up with
+
     def matches(self, env: Any) -> bool:
         return is_mujoco_pair(getattr(env, "model", None), getattr(env, "data", None))
 
     def get_state(self, env: Any) -> MujocoState:
-        return MujocoState(physics_of(env.model, env.data).get(), AttributeSnapshot.take(env, self.skip))
+        return MujocoState(physics_of(env.model, env.data).get(), AttributeSnapshot.take(env, self._skip))
 
     def set_state(self, env: Any, state: MujocoState) -> None:
         physics_of(env.model, env.data).set(state.physics)

@@ -225,8 +225,8 @@ def _pure_item(value: Any) -> bool:
 class RobosuiteState:
     """The saved state of one robosuite env: physics, every object's plain attributes, RNGs."""
 
-    physics: np.ndarray
-    derived: tuple[np.ndarray, ...]
+    physics: Any  # Physics.get(): the spans of mjData's buffer, as bytes
+    derived: Any  # and data.time
     objects: tuple[dict[str, Any], ...]
     names: tuple[tuple[str, ...], ...]  # every attribute each object had, plain or not
     rngs: tuple[dict[str, Any], ...]
@@ -234,7 +234,7 @@ class RobosuiteState:
 
     def __repr__(self) -> str:
         return (
-            f"RobosuiteState(physics=[{self.physics.size}], objects={len(self.objects)}, "
+            f"RobosuiteState(physics=[{len(self.physics)}], objects={len(self.objects)}, "
             f"rngs={len(self.rngs)})"
         )
 

@@ -1,11 +1,16 @@
 """What a snapshot and a restore cost next to one env step, per simulator family.
 
-    python benchmarks/snapshot_cost.py [--steps 300] [--reps 200] [--only FAMILY,...] [--json PATH]
+    python benchmarks/snapshot_cost.py [--steps 400] [--reps 200] [--only FAMILY_OR_ENV,...] [--json PATH]
 
-Prints raw env steps/s (random actions), ``sva_gym.snapshot`` / ``sva_gym.restore``
-in microseconds (the whole wrapper stack and RNG included), their sum as a
-percentage of one step, and the raw ``mj_getState`` / ``mj_setState`` cost; ``--json``
-also writes them as a results record (``benchmarks/_record.py``).
+Times, in one loop and the order a search uses them, ``--steps`` rounds of: a
+``sva_gym.snapshot`` (the whole wrapper stack and RNG included), one random-action
+``env.step``, a ``sva_gym.restore`` of that snapshot, and the same step again (untimed,
+so the episode moves on). Each cost is the median over its calls, so load from other
+processes shifts the three alike and the share (snapshot + restore over one step) can be
+compared between runs. ``warm_*`` (in the record and on stderr): the same calls back to
+back, in batches of 20 (median batch), with the caches warm. Also prints the raw ``mj_getState`` / ``mj_setState`` cost
+(``--reps`` x 10 calls, mean); ``--json`` writes the results record
+(``benchmarks/_record.py``).
 """
 
 from __future__ import annotations
@@ -56,19 +61,57 @@ def _us(fn, reps: int) -> float:
     return 1e6 * (time.perf_counter() - t0) / reps
 
 
+def _timed_rounds(env: gym.Env, rounds: int, seed: int = 0) -> tuple[float, float, float]:
+    """Median ``(step, snapshot, restore)`` microseconds over ``rounds`` interleaved rounds."""
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    clock, snapshot, restore, step = time.perf_counter, sva_gym.snapshot, sva_gym.restore, env.step
+    steps, snaps, restores = [], [], []
+    for i in range(rounds):
+        action = env.action_space.sample()
+        t0 = clock()
+        snap = snapshot(env)
+        t1 = clock()
+        step(action)
+        t2 = clock()
+        restore(env, snap)
+        t3 = clock()
+        out = step(action)
+        steps.append(t2 - t1)
+        snaps.append(t1 - t0)
+        restores.append(t3 - t2)
+        if out[2] or out[3]:
+            env.reset(seed=seed + 1 + i)
+    return tuple(1e6 * float(np.median(x)) for x in (steps, snaps, restores))
+
+
+def _warm(env: gym.Env, batches: int, size: int = 20) -> tuple[float, float]:
+    """Median ``(snapshot, restore)`` microseconds per call over ``batches`` back-to-back batches
+    of ``size`` calls, caches warm; the restores alternate between two states a step apart."""
+    first = sva_gym.snapshot(env)
+    env.step(env.action_space.sample())
+    second = sva_gym.snapshot(env)
+    clock, snapshot, restore = time.perf_counter, sva_gym.snapshot, sva_gym.restore
+    snaps, restores = [], []
+    for _ in range(batches):
+        t0 = clock()
+        for _ in range(size):
+            snapshot(env)
+        t1 = clock()
+        for _ in range(size // 2):
+            restore(env, first)
+            restore(env, second)
+        t2 = clock()
+        snaps.append((t1 - t0) / size)
+        restores.append((t2 - t1) / (2 * (size // 2)))
+    return 1e6 * float(np.median(snaps)), 1e6 * float(np.median(restores))
+
+
 def measure(family: str, name: str, steps: int, reps: int) -> dict[str, float]:
     env = _make(family, name)
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    acts = [env.action_space.sample() for _ in range(steps)]
-    t0 = time.perf_counter()
-    for a in acts:
-        if any(env.step(a)[2:4]):
-            env.reset(seed=1)
-    step_us = 1e6 * (time.perf_counter() - t0) / steps
-    snap = sva_gym.snapshot(env)
-    snap_us = _us(lambda: sva_gym.snapshot(env), reps)
-    restore_us = _us(lambda: sva_gym.restore(env, snap), reps)
+    _timed_rounds(env, min(steps, 20))  # warm-up: plans, imports, first graph walks
+    step_us, snap_us, restore_us = _timed_rounds(env, steps)
+    warm_snap_us, warm_restore_us = _warm(env, max(5, steps // 10))
     model, data = _mj(env)
     spec = int(mujoco.mjtState.mjSTATE_INTEGRATION)
     buf = np.empty(mujoco.mj_stateSize(model, spec))
@@ -83,6 +126,9 @@ def measure(family: str, name: str, steps: int, reps: int) -> dict[str, float]:
         "snapshot_us": snap_us,
         "restore_us": restore_us,
         "pct_of_step": 100 * (snap_us + restore_us) / step_us,
+        "warm_snapshot_us": warm_snap_us,
+        "warm_restore_us": warm_restore_us,
+        "warm_pct_of_step": 100 * (warm_snap_us + warm_restore_us) / step_us,
         "mj_get_us": get_us,
         "mj_set_us": set_us,
     }
@@ -109,16 +155,17 @@ def main(argv: list[str] | None = None) -> None:
 
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=300, help="random-action steps timed")
-    parser.add_argument("--reps", type=int, default=200, help="snapshots/restores timed")
-    parser.add_argument("--only", default="", help="comma-separated families to run")
+    parser.add_argument("--steps", type=int, default=400,
+                        help="rounds timed (snapshot, step, restore), robosuite a tenth of them")
+    parser.add_argument("--reps", type=int, default=200, help="raw mj_getState / mj_setState calls / 10")
+    parser.add_argument("--only", default="", help="comma-separated families or env names to run")
     parser.add_argument("--json", help="also write the results record here")
     args = parser.parse_args(argv)
     only = set(filter(None, args.only.split(",")))
     date, start = _record.utc_now(), _record.load_average()
     rows = []
     for family, name in ENVS:
-        if only and family not in only:
+        if only and family not in only and name not in only:
             continue
         steps = args.steps if family != "robosuite" else max(20, args.steps // 10)
         rows.append(measure(family, name, steps, args.reps))

@@ -106,7 +106,7 @@ def _no_derived(env, state):
     from sva_gym.adapters.mujoco import DERIVED_FIELDS, MujocoState, physics_of
 
     phys = physics_of(env.model, env.data)
-    now, saved = phys.get(), (state.physics[0].copy(), state.physics[1])
+    now, saved = phys.get(), (bytearray(state.physics[0]), state.physics[1])  # a writable copy
     for name in DERIVED_FIELDS:
         if name in phys.fields:
             phys.field(saved, name)[:] = phys.field(now, name)
@@ -225,6 +225,7 @@ def test_raw_physics_bytes_are_mj_get_state_and_the_derived_arrays(make, name):
     mujoco.mj_getState(base.model, base.data, want, STATE_SPEC)
     derived = {f: getattr(base.data, f).copy() for f in DERIVED_FIELDS if f in phys.fields}
     snap = sva_gym.snapshot(env)
+    assert type(snap.state.physics[0]) is bytes  # immutable: whoever holds the snapshot cannot change it
     for _ in range(30):
         env.step(env.action_space.sample())
     sva_gym.restore(env, snap)

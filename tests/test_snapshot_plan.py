@@ -317,3 +317,72 @@ def test_an_older_plan_restores_over_a_value_that_became_an_array():
     AttributeSnapshot.take(t)  # a new plan for the new layout
     saved.put(t)
     assert t.none is None
+
+
+class Signed(gym.Wrapper):
+    """A wrapper holding values that `==` cannot tell apart: -0.0 and 0.0, 1 and 1.0 and True."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.zero, self.one = -0.0, 1
+
+
+@pytest.mark.parametrize("takes", [1, 3])
+def test_values_equal_but_not_the_same_come_back_exactly(takes):
+    import math
+
+    env = Signed(gym.make("CartPole-v1"))
+    env.reset(seed=0)
+    env.unwrapped.zero = -0.0  # the base env's attributes go through an AttributeSnapshot
+    for _ in range(takes):
+        snap = sva_gym.snapshot(env)
+        saved = AttributeSnapshot.take(env.unwrapped)
+    env.zero, env.one, env.unwrapped.zero = 0.0, 1.0, 0.0
+    sva_gym.restore(env, snap)
+    saved.put(env.unwrapped)
+    assert math.copysign(1.0, env.zero) == -1.0 and type(env.one) is int
+    assert math.copysign(1.0, env.unwrapped.zero) == -1.0
+
+
+def test_the_env_rng_is_saved_as_its_raw_bytes_and_restored_after_draws_and_a_reseed():
+    env = gym.make("CartPole-v1")
+    env.reset(seed=0)
+    snap = sva_gym.snapshot(env)
+    assert type(snap.rng_state) is bytes and len(snap.rng_state) == 40
+    want = env.unwrapped.np_random.bit_generator.state
+    draws = env.unwrapped.np_random.random(3)
+    sva_gym.restore(env, snap)
+    assert env.unwrapped.np_random.bit_generator.state == want
+    np.testing.assert_array_equal(env.unwrapped.np_random.random(3), draws)
+    env.reset(seed=9)  # a new generator object
+    sva_gym.restore(env, snap)
+    assert env.unwrapped.np_random.bit_generator.state == want
+    assert rng_state_dict(snap) == want
+
+
+def test_the_cached_plan_follows_a_registered_adapter_and_an_explicit_one(monkeypatch):
+    import sys
+
+    registry = sys.modules["sva_gym.sim.snapshots"]
+    monkeypatch.setattr(registry, "_REGISTRY", list(registry._REGISTRY))
+    env = gym.make("CartPole-v1")
+    env.reset(seed=0)
+    assert sva_gym.snapshot(env).adapter == "classic"  # the plan and its adapter are cached
+
+    class Whole:
+        name = "whole"
+
+        def matches(self, env):
+            return True
+
+        def get_state(self, env):
+            return env.state.copy(), env.steps_beyond_terminated
+
+        def set_state(self, env, state):
+            env.state, env.steps_beyond_terminated = state[0].copy(), state[1]
+
+    found = sva_gym.sim.find_adapter(env)
+    sva_gym.register_adapter("whole", env_modules=["gymnasium.envs.classic_control"], adapter=Whole())
+    assert sva_gym.snapshot(env).adapter == "whole"  # registered after the plan was made
+    assert sva_gym.snapshot(env, adapter=found).adapter == "classic"  # an explicit one wins
+    assert sva_gym.snapshot(env).adapter == "whole"

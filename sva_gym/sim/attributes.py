@@ -183,6 +183,23 @@ def _copy_sequence(value: Any) -> Any:
     return _copy_plain(value)
 
 
+def _put_array(d: dict[str, Any], k: str, v: np.ndarray) -> None:
+    """``restore_attributes``' write of one saved array ``v`` into ``d[k]``: in place when the
+    current value is a writable array of the same shape and dtype, else a fresh copy."""
+    cur = d.get(k)
+    if type(cur) is np.ndarray and cur.shape == v.shape and (cur.dtype is v.dtype or cur.dtype == v.dtype):
+        try:
+            cur[...] = v  # np.copyto's effect for one shape and dtype, without its overhead
+            return
+        except ValueError:  # read-only
+            pass
+    elif (isinstance(cur, np.ndarray) and cur.shape == v.shape and cur.dtype == v.dtype
+          and cur.flags.writeable):  # a subclass: through its own copyto
+        np.copyto(cur, v)
+        return
+    d[k] = v.copy()
+
+
 def _writes_through_dict(cls: type, names: Iterable[str]) -> bool:
     """True when ``setattr(obj, name, v)`` is the same as ``vars(obj)[name] = v`` for every name."""
     if cls.__setattr__ is not object.__setattr__:
@@ -219,13 +236,12 @@ class _AttributePlan:
     ``_writes_through_dict`` has shown to be the same as ``setattr``.
 
     A capture is ``(shared, copies)``: the immutable values as one tuple, and a copy
-    of each array and container. A restore writes the immutable values back only
-    when one of them differs, in value or type, from the object's current ones
-    (two C calls decide it); arrays of unchanged shape and dtype are written in place.
+    of each array and container. A restore writes the immutable values back in one
+    ``dict.update`` (exact: a check by ``==`` would take ``-0.0`` for ``0.0``, and costs
+    more than the write); arrays of unchanged shape and dtype are written in place.
     """
 
-    __slots__ = ("keys", "nkeys", "get", "get_excluded", "types", "share", "share_keys", "share_get",
-                 "share_now", "share_types", "mutable")
+    __slots__ = ("keys", "nkeys", "get", "get_excluded", "types", "share", "share_keys", "share_get", "mutable")
 
     def __init__(self, d: Mapping[str, Any], exclude: frozenset[str]):
         keys = tuple(k for k in d if k not in exclude)
@@ -258,8 +274,6 @@ class _AttributePlan:
         self.share = tuple(share)
         self.share_keys = tuple(keys[i] for i in share)
         self.share_get = _getter(self.share)
-        self.share_now = _getter(self.share_keys)  # the current shared values, read from the dict
-        self.share_types = tuple(self.types[i] for i in share)
         self.mutable = tuple(mutable)
 
     def capture(self, d: Mapping[str, Any]) -> tuple[tuple, tuple] | None:
@@ -282,31 +296,14 @@ class _AttributePlan:
         d = vars(obj)
         shared, copies = values
         if shared:
-            try:
-                now = self.share_now(d)
-            except KeyError:  # an attribute deleted since: written back below
-                now = None
-            # equal values of the same types (`==` alone takes 1 for 1.0 or True) need no write;
-            # the types first: a value that became an array since is not compared with `!=`
-            if now is None or tuple(map(type, now)) != self.share_types or now != shared:
-                d.update(zip(self.share_keys, shared, strict=True))
+            # written back whole: `==` would take -0.0 for 0.0 (and 1 for 1.0 or True), and
+            # checking types and identity costs more than the one update
+            d.update(zip(self.share_keys, shared, strict=True))
         for (_, k, kind, copy_fn), v in zip(self.mutable, copies, strict=True):
             if v is _NOT_PLAIN:  # an object array or a container of objects: not captured
                 continue
             if kind is _ARRAY:
-                cur = d.get(k)
-                if (
-                    isinstance(cur, np.ndarray)
-                    and cur.shape == v.shape
-                    and cur.dtype == v.dtype
-                    and cur.flags.writeable
-                ):
-                    if type(cur) is np.ndarray:
-                        cur[...] = v  # np.copyto's effect for one shape and dtype, without its overhead
-                    else:
-                        np.copyto(cur, v)
-                else:
-                    d[k] = v.copy()
+                _put_array(d, k, v)
             elif isinstance(v, _RngState):
                 cur = d.get(k)
                 if not isinstance(cur, np.random.Generator):
@@ -407,13 +404,12 @@ class StackPlan:
     values' types, each wrapper's ``env`` being the next layer): each attribute is then
     treated as :class:`AttributeSnapshot` treats it, immutable values shared, containers
     copied, objects and the ``skip`` names left alone. A capture is ``(shared,
-    copies)``; a restore writes the shared values back only when one of them differs.
+    copies)``; a restore writes the shared values back with one ``dict.update`` per wrapper.
     A class with its own ``__setattr__`` or data descriptors keeps the general path.
     """
 
     __slots__ = ("head", "depth", "dicts", "nexts", "base", "lens", "getters", "types", "shared",
-                 "share_types", "share_dicts", "share_layers", "share_getters", "share_slices", "mutable",
-                 "general")
+                 "share_dicts", "share_layers", "share_slices", "mutable", "general")
 
     def __init__(self, layers: list[Any], depth: int, skip: frozenset[str]) -> None:
         """``layers``: the stack, outermost first; its wrappers are ``layers[:depth]``."""
@@ -429,7 +425,7 @@ class StackPlan:
         flat = tuple(_flat(map(_call, self.getters, self.dicts)))
         self.types = tuple(map(type, flat))
         shared: list[int] = []  # indices into flat, laid out as the share getters read them
-        mutable, share_dicts, share_layers, share_keys, slices = [], [], [], [], []
+        mutable, share_dicts, share_layers, slices = [], [], [], []
         i = 0
         for layer, (d, names) in enumerate(zip(self.dicts, keys, strict=True)):
             mine, where = [], []
@@ -459,14 +455,11 @@ class StackPlan:
                 shared.extend(where if len(where) > 1 else where * 2)
                 share_dicts.append(d)
                 share_layers.append(layer)
-                share_keys.append(tuple(mine))
                 slices.append((tuple(mine), slice(start, start + len(mine))))
                 assert len(shared) == start + width
             i += max(2, len(names))
         self.shared = operator.itemgetter(*shared) if shared else None  # 0 or 2+ indices
-        self.share_types = tuple(self.types[i] for i in shared)
         self.share_dicts, self.share_layers = tuple(share_dicts), tuple(share_layers)
-        self.share_getters = tuple(_all_getter(k) for k in share_keys)
         self.share_slices = tuple(slices)
         self.mutable = tuple(mutable)
 
@@ -498,27 +491,16 @@ class StackPlan:
             dicts, share_dicts = self.dicts, self.share_dicts
         else:  # another env built the same way: the same names, in its own layers
             share_dicts = tuple(dicts[i] for i in self.share_layers)
-        if self.share_getters:
-            try:
-                now = tuple(_flat(map(_call, self.share_getters, share_dicts)))
-            except KeyError:  # an attribute deleted since: written back below
-                now = ()
-            # equal values of the same types (`==` alone takes 1 for 1.0 or True) need no write;
-            # the types first: a value that became an array since is not compared with `!=`
-            if tuple(map(type, now)) != self.share_types or now != shared:
-                for d, (names, part) in zip(share_dicts, self.share_slices, strict=True):
-                    d.update(zip(names, shared[part], strict=True))
+        # written back whole: `==` would take -0.0 for 0.0 (and 1 for 1.0 or True), and checking
+        # types and identity costs more than the updates
+        for d, (names, part) in zip(share_dicts, self.share_slices, strict=True):
+            d.update(zip(names, shared[part], strict=True))
         for (_, layer, k, kind, copy_fn), v in zip(self.mutable, copies, strict=True):
             if v is _NOT_PLAIN:
                 continue
             d = dicts[layer]
             if kind == 0:  # an array: in place when it can be
-                cur = d.get(k)
-                if (isinstance(cur, np.ndarray) and cur.shape == v.shape and cur.dtype == v.dtype
-                        and cur.flags.writeable):
-                    np.copyto(cur, v)
-                else:
-                    d[k] = v.copy()
+                _put_array(d, k, v)
             elif isinstance(v, _RngState):
                 cur = d.get(k)
                 if not isinstance(cur, np.random.Generator):

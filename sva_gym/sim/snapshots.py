@@ -264,12 +264,17 @@ def _raw_views(bg: Any) -> tuple[Any, np.ndarray, np.ndarray] | None:
 
 
 def _rng_save(rng: np.random.Generator) -> Any:
-    """The generator's state: 40 raw bytes for a ``PCG64`` (0.5 us), else the state dict."""
+    """The generator's state: its 40 raw bytes for a ``PCG64`` (one ``bytes``), else the state dict."""
     bg = rng.bit_generator
     entry = _raw_views(bg)
     if entry is None:
         return bg.state
-    return bytes(entry[1]), bytes(entry[2])
+    return b"".join(entry[1:])
+
+
+def _put_raw(inner: np.ndarray, outer: np.ndarray, saved: bytes) -> None:
+    inner[:] = np.frombuffer(saved, np.uint8, 32)
+    outer[:] = np.frombuffer(saved, np.uint8, 8, 32)
 
 
 def _rng_put(rng: np.random.Generator, saved: Any) -> None:
@@ -280,14 +285,11 @@ def _rng_put(rng: np.random.Generator, saved: Any) -> None:
     entry = _raw_views(bg)
     if entry is None:  # the saved bytes into another kind of generator: through the dict
         scratch = np.random.PCG64()
-        inner, outer = _pcg64_views(scratch)
-        inner[:], outer[:] = np.frombuffer(saved[0], np.uint8), np.frombuffer(saved[1], np.uint8)
+        _put_raw(*_pcg64_views(scratch), saved)
         bg.state = scratch.state
         return
-    _, inner, outer = entry
-    if bytes(inner) != saved[0] or bytes(outer) != saved[1]:  # most steps draw nothing
-        inner[:] = np.frombuffer(saved[0], np.uint8)
-        outer[:] = np.frombuffer(saved[1], np.uint8)
+    if b"".join(entry[1:]) != saved:  # most steps draw nothing
+        _put_raw(entry[1], entry[2], saved)
 
 
 def rng_state_dict(snap: Snapshot) -> dict[str, Any] | None:
@@ -296,41 +298,73 @@ def rng_state_dict(snap: Snapshot) -> dict[str, Any] | None:
     if saved is None or type(saved) is dict:
         return saved
     scratch = np.random.PCG64()
-    inner, outer = _pcg64_views(scratch)
-    inner[:], outer[:] = np.frombuffer(saved[0], np.uint8), np.frombuffer(saved[1], np.uint8)
+    _put_raw(*_pcg64_views(scratch), saved)
     return scratch.state
 
 
-_STACKS: dict[int, StackPlan] = {}
+_NO_RNG = object()
 
 
-# find_adapter's answer per env, kept with the stack plan it was found with: valid while that
-# plan still holds (the same layers down to the covered one) and no adapter was registered since.
-_FOUND: dict[int, tuple[StackPlan, tuple[int, SnapshotAdapter], int]] = {}
+class _EnvPlan:
+    """What :func:`snapshot` and :func:`restore` of one env find once per wrapper stack.
+
+    ``stack`` plans the wrappers' attributes above the covered layer and is the validity
+    check of everything else here: while ``stack.holds(vars(env))`` (the same layers, the
+    same attribute counts), ``found`` (``find_adapter``'s answer, taken while
+    ``registered`` adapters were registered) still stands. ``rng`` / ``rng_views`` are
+    the base env's generator and the raw views of its state, kept while the env keeps
+    that generator (a seeded reset makes a new one).
+    """
+
+    __slots__ = ("stack", "found", "registered", "rng", "rng_views")
+
+    def __init__(self, stack: StackPlan) -> None:
+        self.stack = stack
+        self.found: tuple[int, SnapshotAdapter] | None = None
+        self.registered = -1
+        self.rng: Any = _NO_RNG
+        self.rng_views: tuple[np.ndarray, np.ndarray] | None = None
+
+    def rng_save(self, rng: Any) -> Any:
+        if rng is self.rng:
+            return b"".join(self.rng_views) if self.rng_views is not None else rng.bit_generator.state
+        if not isinstance(rng, np.random.Generator):
+            return None
+        entry = _raw_views(rng.bit_generator)
+        self.rng, self.rng_views = rng, (entry[1:] if entry is not None else None)
+        return self.rng_save(rng)
+
+    def rng_put(self, rng: Any, saved: Any) -> None:
+        if rng is self.rng and self.rng_views is not None and type(saved) is bytes:
+            if b"".join(self.rng_views) != saved:  # most steps draw nothing
+                _put_raw(*self.rng_views, saved)
+        elif isinstance(rng, np.random.Generator):
+            _rng_put(rng, saved)
 
 
-def _found_adapter(env: gym.Env) -> tuple[int, SnapshotAdapter]:
-    """``find_adapter(env)``, looked up once per wrapper stack."""
-    hit = _FOUND.get(id(env))
-    if hit is not None:
-        plan, found, registered = hit
-        if registered == len(_REGISTRY) and _STACKS.get(id(env)) is plan and plan.holds(vars(env)):
-            return found
-    found = find_adapter(env)
-    if len(_FOUND) > 64:
-        _FOUND.clear()
-    _FOUND[id(env)] = (_stack(env, found[0]), found, len(_REGISTRY))
-    return found
+_PLANS: dict[int, _EnvPlan] = {}
 
 
-def _stack(env: gym.Env, depth: int) -> StackPlan:
-    """The planned capture of ``env``'s wrappers above ``depth`` (made again when the stack changed)."""
-    plan = _STACKS.get(id(env))
-    if plan is None or plan.depth != depth or not plan.holds(vars(env)):
-        if len(_STACKS) > 64:  # envs come and go; keep the cache small
-            _STACKS.clear()
-        plan = _STACKS[id(env)] = StackPlan(_layers(env), depth, _WRAPPER_SKIP)
-    return plan
+def _env_plan(
+    env: gym.Env, adapter: tuple[int, SnapshotAdapter] | None
+) -> tuple[_EnvPlan, tuple[int, SnapshotAdapter]]:
+    """The env's cached plan and the adapter to use: ``adapter`` if given, else ``find_adapter(env)``'s."""
+    plan = _PLANS.get(id(env))
+    if plan is not None and plan.stack.holds(vars(env)):
+        if adapter is None:
+            if plan.found is not None and plan.registered == len(_REGISTRY):
+                return plan, plan.found
+            plan.found, plan.registered = find_adapter(env), len(_REGISTRY)
+            adapter = plan.found
+        if adapter[0] == plan.stack.depth:
+            return plan, adapter
+    found = adapter or find_adapter(env)
+    if len(_PLANS) > 64:  # envs come and go; keep the cache small
+        _PLANS.clear()
+    plan = _PLANS[id(env)] = _EnvPlan(StackPlan(_layers(env), found[0], _WRAPPER_SKIP))
+    if adapter is None:
+        plan.found, plan.registered = found, len(_REGISTRY)
+    return plan, found
 
 
 @dataclass(frozen=True, eq=False)
@@ -340,7 +374,7 @@ class Snapshot:
     Treat it as opaque: take it with :func:`snapshot`, give it to :func:`restore`.
     ``wrappers`` holds the wrapper stack's plain attributes (a planned capture, or one
     :class:`AttributeSnapshot` per wrapper), ``rng_state`` the env generator's state
-    (raw bytes for a ``PCG64``; :func:`rng_state_dict` gives the state dict).
+    (its 40 raw bytes for a ``PCG64``; :func:`rng_state_dict` gives the state dict).
     """
 
     adapter: str
@@ -355,6 +389,9 @@ class Snapshot:
 
 def _general_wrappers(env: gym.Env, depth: int) -> tuple[AttributeSnapshot, ...]:
     return tuple(AttributeSnapshot.take(w, _WRAPPER_SKIP) for w in _layers(env)[:depth])
+
+
+_new_snapshot = object.__new__
 
 
 def snapshot(env: gym.Env, *, adapter: tuple[int, SnapshotAdapter] | None = None) -> Snapshot:
@@ -372,26 +409,23 @@ def snapshot(env: gym.Env, *, adapter: tuple[int, SnapshotAdapter] | None = None
     >>> bool((env.step(1)[0] == first).all())
     True
     """
-    depth, adapter = adapter or _found_adapter(env)
-    plan = _STACKS.get(id(env))
-    if plan is None or plan.depth != depth or not plan.holds(vars(env)):
-        plan = _stack(env, depth)
-    wrappers = None if plan.general else plan.capture()
+    plan, (depth, adapter) = _env_plan(env, adapter)
+    stack = plan.stack
+    wrappers = None if stack.general else stack.capture()
     if wrappers is None:
-        if not plan.general:  # a value changed type: plan the stack again
-            plan = _STACKS[id(env)] = StackPlan(_layers(env), depth, _WRAPPER_SKIP)
-            wrappers = None if plan.general else plan.capture()
+        if not stack.general:  # a value changed type: plan the stack again
+            stack = plan.stack = StackPlan(_layers(env), depth, _WRAPPER_SKIP)
+            wrappers = None if stack.general else stack.capture()
         if wrappers is None:
             wrappers = _general_wrappers(env, depth)
-    rng = plan.base.get("_np_random")
     # Snapshot(adapter=..., ...) without the frozen __init__'s object.__setattr__ per field: the same object
-    snap = object.__new__(Snapshot)
+    snap = _new_snapshot(Snapshot)
     vars(snap).update(
         adapter=adapter.name,
         depth=depth,
-        state=adapter.get_state(plan.nexts[-1] if depth else env),
+        state=adapter.get_state(stack.nexts[-1] if depth else env),
         wrappers=wrappers,
-        rng_state=_rng_save(rng) if isinstance(rng, np.random.Generator) else None,
+        rng_state=plan.rng_save(stack.base.get("_np_random")),
     )
     return snap
 
@@ -406,31 +440,28 @@ def restore(
         snap: a :func:`snapshot` of it.
         adapter: ``find_adapter(env)``'s result, to skip the look-up on a hot path.
     """
-    if not isinstance(snap, Snapshot):
+    if type(snap) is not Snapshot and not isinstance(snap, Snapshot):
         raise TypeError(f"restore expects a sva_gym.Snapshot, got {type(snap).__name__}")
-    depth, adapter = adapter or _found_adapter(env)
+    plan, (depth, adapter) = _env_plan(env, adapter)
     if adapter.name != snap.adapter or depth != snap.depth:
         raise ValueError(
             f"snapshot was taken with adapter {snap.adapter!r} at depth {snap.depth}, but this "
             f"env resolves to {adapter.name!r} at depth {depth}; restore it into the env it "
             "was taken from"
         )
-    plan = _STACKS.get(id(env))
-    if plan is None or plan.depth != depth or not plan.holds(vars(env)):
-        plan = _stack(env, depth)
-    adapter.set_state(plan.nexts[-1] if depth else env, snap.state)
+    stack = plan.stack
+    adapter.set_state(stack.nexts[-1] if depth else env, snap.state)
     wrappers = snap.wrappers
     if wrappers and type(wrappers[0]) is StackPlan:
         saved_plan = wrappers[0]
         # into the stack it was taken from, or into another env built the same way
-        dicts = None if saved_plan.head is vars(env) else tuple(vars(w) for w in _layers(env)[:depth])
+        dicts = None if saved_plan.head is stack.head else tuple(vars(w) for w in _layers(env)[:depth])
         saved_plan.restore(wrappers, dicts)
     else:
         for layer, saved in zip(_layers(env)[:depth], wrappers, strict=True):
             saved.put(layer)
-    rng = plan.base.get("_np_random")
-    if snap.rng_state is not None and isinstance(rng, np.random.Generator):
-        _rng_put(rng, snap.rng_state)
+    if snap.rng_state is not None:
+        plan.rng_put(stack.base.get("_np_random"), snap.rng_state)
 
 
 # ---------------------------------------------------------------- restore checker
