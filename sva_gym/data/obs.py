@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,8 +32,8 @@ import numpy as np
 
 from sva_gym.errors import DatasetError
 
-__all__ = ["LazyObs", "ObsKey", "decode_png", "encode_png", "is_image", "obs_fingerprint",
-           "obs_keys"]
+__all__ = ["LazyObs", "ObsKey", "decode_png", "encode_png", "distinct_states", "is_image",
+           "obs_fingerprint", "obs_keys"]
 
 _PNG_SIG = b"\x89PNG\r\n\x1a\n"
 _COLOR_TYPE = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> PNG colour type (grey, grey+alpha, RGB, RGBA)
@@ -266,3 +266,23 @@ class LazyObs(Mapping):
         parts = [f"{k.name}: {k.dtype}{list(k.shape)}" + (" (lazy)" if k.name in self._lazy else "")
                  for k in obs_keys(self)]
         return "LazyObs({" + ", ".join(parts) + "})"
+
+
+
+def distinct_states(observations: Sequence[Any]) -> tuple[np.ndarray, list[int]]:
+    """``(state index per observation [N], index of each distinct state's first observation)``:
+    equal observations (by :func:`obs_fingerprint`) share a state, so a model can encode each
+    state's image once.
+
+    >>> distinct_states([np.zeros(2), np.ones(2), np.zeros(2)])
+    (array([0, 1, 0]), [0, 1])
+    """
+    index: dict[bytes, int] = {}
+    idx, first = [], []
+    for i, obs in enumerate(observations):
+        key = obs_fingerprint(obs)
+        if key not in index:
+            index[key] = len(first)
+            first.append(i)
+        idx.append(index[key])
+    return np.asarray(idx, np.int64), first

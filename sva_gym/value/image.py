@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from sva_gym.data.dataset import DatasetInfo, ValueDataset
-from sva_gym.data.obs import obs_fingerprint
+from sva_gym.data.obs import distinct_states
 from sva_gym.data.pairs import preference_pairs
 from sva_gym.errors import DatasetError, SelectionWarning, import_torch, require_package
 from sva_gym.validation import check_int
@@ -318,16 +318,10 @@ class ImageQModel(Scorer):
 
     def _states(self, ds: ValueDataset) -> tuple[np.ndarray, np.ndarray, list[Any]]:
         """``(images [S, H, W, C], state index per sample [N], one obs per state)``."""
-        index: dict[bytes, int] = {}
-        idx, images, first = [], [], []
-        for s in ds:
-            key = obs_fingerprint(s.obs)
-            if key not in index:
-                index[key] = len(images)
-                images.append(self._image_of(s.obs))
-                first.append(s.obs)
-            idx.append(index[key])
-        return np.stack(images), np.asarray(idx, np.int64), first
+        observations = [s.obs for s in ds]
+        idx, firsts = distinct_states(observations)
+        first = [observations[i] for i in firsts]
+        return np.stack([self._image_of(o) for o in first]), idx, first
 
     def _fit(self, dataset: ValueDataset, val_dataset: ValueDataset | None) -> ImageQModel:
         torch = import_torch()

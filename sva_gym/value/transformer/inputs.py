@@ -23,25 +23,11 @@ from typing import Any
 import numpy as np
 
 from sva_gym.data.dataset import DatasetInfo, ValueDataset
-from sva_gym.data.obs import obs_fingerprint
+from sva_gym.data.obs import distinct_states
 from sva_gym.errors import DatasetError, import_torch
 from sva_gym.value.transformer.vision import VisionTower
 
-__all__ = ["ObsLayout", "TransformerInputs", "state_groups"]
-
-
-def state_groups(observations: Sequence[Any]) -> tuple[np.ndarray, list[int]]:
-    """``(state index per observation [N], index of each distinct state's first observation)``:
-    equal observations (by :func:`~sva_gym.data.obs.obs_fingerprint`) share a state."""
-    index: dict[bytes, int] = {}
-    idx, first = [], []
-    for i, obs in enumerate(observations):
-        key = obs_fingerprint(obs)
-        if key not in index:
-            index[key] = len(first)
-            first.append(i)
-        idx.append(index[key])
-    return np.asarray(idx, np.int64), first
+__all__ = ["ObsLayout", "TransformerInputs"]
 
 
 @dataclass(frozen=True)
@@ -200,7 +186,7 @@ class TransformerInputs:
         """Like :meth:`_state_images` for the training set, whose features also set the image
         normalisation: ``norm["image_mean"]`` (per feature) and ``norm["image_scale"]`` (one
         RMS over all features, so that no near-constant feature is blown up)."""
-        idx, first = state_groups([s.obs for s in ds])
+        idx, first = distinct_states([s.obs for s in ds])
         raw = self._raw_features(np.stack([self.layout.image(ds[i].obs) for i in first]))
         mean = raw.mean(0)
         scale = float((raw - mean).pow(2).mean().sqrt().clamp_min(1e-6))
@@ -210,7 +196,7 @@ class TransformerInputs:
     def _state_images(self, observations: Sequence[Mapping], batch: int = 64):
         """``(state index per observation [N], [S, F] features of each distinct state)``: the
         image of every distinct state encoded once."""
-        idx, first = state_groups(observations)
+        idx, first = distinct_states(observations)
         images = np.stack([self.layout.image(observations[i]) for i in first])
         return idx, self._image_features(images, batch)
 
