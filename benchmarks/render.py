@@ -196,6 +196,8 @@ def snapshot_cost(rec: dict[str, Any], heading: str = "###") -> list[str]:
             ("step us", "step_us", ".1f"), ("snapshot us", "snapshot_us", ".1f"),
             ("restore us", "restore_us", ".1f"), ("% of step", "pct_of_step", ".1f"),
             ("mj_getState us", "mj_get_us", ".2f"), ("mj_setState us", "mj_set_us", ".2f")]
+    if "warm_pct_of_step" in t["rows"][0]:
+        cols.insert(7, ("% back to back", "warm_pct_of_step", ".1f"))
     return [f"{heading} Snapshot + restore per simulator", "", *provenance(rec, t),
             *md_table(cols, t["rows"]), ""]
 
@@ -469,8 +471,10 @@ def page(recs: dict[str, dict[str, Any]]) -> str:
               "### The search's two envs (best batch of 25 calls)", "", *snapshot_table(so)]
     if "snapshot_cost" in recs:
         lines += snapshot_cost(recs["snapshot_cost"])[:2] + [
-            "Random actions; each cost is the mean over the calls timed; **% of step** is "
-            "snapshot + restore over one step.", ""] + snapshot_cost(recs["snapshot_cost"])[2:]
+            "Random actions, timed in the order a search calls them (a snapshot, one step, a "
+            "restore of that snapshot); each cost is the median over its calls; **% of step** "
+            "is snapshot + restore over one step; **% back to back**: the same with the calls "
+            "timed back to back, caches warm.", ""] + snapshot_cost(recs["snapshot_cost"])[2:]
     if "scaling" in so["tables"]:
         q = so.get("quick")
         lines += ["## Collection scaling", "",
