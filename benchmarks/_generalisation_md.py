@@ -8,7 +8,8 @@ from _record import md_table
 
 COLUMNS = [("task", "task", ""), ("policy", "policy", ""), ("base", "base", "r"),
            ("sva", "sva", "r"), ("sva minus base, 95% CI", "d", "r"), ("no-mcts", "nm", "r"),
-           ("oracle", "or", "r"), ("ranking", "acc", "r"), ("validation kept", "kept", "")]
+           ("paper", "pp", "r"), ("oracle", "or", "r"), ("ranking", "acc", "r"),
+           ("validation kept", "kept", "")]
 
 
 def _rate(row: dict[str, Any], arm: str, rule: str) -> str:
@@ -29,10 +30,18 @@ def _rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
             d = f"{r['base_diff']:+.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}]"
         out.append({"task": r["task"].removesuffix("-v3"), "policy": r["policy"],
                     "base": _rate(r, "base", rule), "sva": _rate(r, "sva", rule), "d": d,
-                    "nm": _rate(r, "no-mcts", rule), "or": _rate(r, "oracle", rule),
+                    "nm": _rate(r, "no-mcts", rule), "pp": _rate(r, "paper", rule),
+                    "or": _rate(r, "oracle", rule),
                     "acc": "-" if r["ranking_accuracy"] is None else f"{r['ranking_accuracy']:.2f}",
                     "kept": r.get("kept") or "-"})
     return out
+
+
+def _columns(cells: list[dict[str, Any]]) -> list[tuple[str, str, str]]:
+    """The table's columns: the paper arm's only where some cell ran it."""
+    if any("paper_success" in r for r in cells):
+        return COLUMNS
+    return [c for c in COLUMNS if c[1] != "pp"]
 
 
 def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[str]:
@@ -57,7 +66,10 @@ def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[
         "accuracy on its held-back searched states (0.5 = chance); **validation kept**: the "
         "option `validate` kept for SVA. The cells ran with `OMP_NUM_THREADS=1 sva bench "
         "generalisation --split SPLIT --jobs 2 --out DIR` (finished cells are kept when it is "
-        "rerun); the command under each table wrote the record from them.", ""]
+        "rerun); the command under each table wrote the record from them. **paper**: the SVA "
+        "paper's Q-model recipe and act rule (`sva_gym.paper_preset`, "
+        f"{s.get('paper_benchmark', 'simpler')}'s lambdas) fitted on the same searched samples, "
+        "without validation.", ""]
     for split in ("held-out", "tuning"):
         t = rec["tables"].get(split)
         if not t:
@@ -67,7 +79,13 @@ def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[
         below = ", ".join(t["below_base"]) or "none"
         lines += [f"{heading} {split} cells ({len(t['cells'])})", "",
                   *provenance(rec, t),
-                  *md_table(COLUMNS, _rows(t["cells"])), "",
+                  *md_table(_columns(t["cells"]), _rows(t["cells"])), "",
                   f"Mean over the success cells: {mean}. Cells whose interval lies below base: "
-                  f"{below}.", ""]
+                  f"{below}.", *_no_paper(t["cells"]), ""]
     return lines
+
+
+def _no_paper(cells: list[dict[str, Any]]) -> list[str]:
+    if any("paper_success" in r for r in cells):
+        return []
+    return ["These cells ran before the suite's arms included `paper`: none of them has it."]

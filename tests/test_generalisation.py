@@ -1,10 +1,13 @@
 """The generalisation suite: its fixed split, its tables, and one real cell end to end."""
 
 import json
+from dataclasses import asdict
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
+import sva_gym
 from sva_gym.evaluate.results import EpisodeRecord, EvalResults
 from sva_gym.suites import generalisation as gen
 
@@ -88,12 +91,33 @@ def test_a_policy_whose_samples_are_all_alike_leaves_nothing_to_choose(monkeypat
 
     monkeypatch.setattr(gen, "_policy", lambda task, kind, s, cache: Constant())
     s = gen.GenSettings(search_seeds=(0,), val_seeds=(), eval_seeds=(7, 8), horizon=20,
-                        num_simulations=4, arms=("base", "sva", "no-mcts"))
+                        num_simulations=4, arms=("base", "sva", "no-mcts", "paper"))
     with pytest.warns(UserWarning):
         r = gen.run_cell("CartPole-v1", "ppo", s, cache_dir=tmp_path)
     # the search merges identical candidates into one edge, so no searched state has two
+    # (the paper's raw targets need no second candidate: its arm fits, and has one to pick)
     assert set(r["unfitted"]) == {"sva"} and "two or more" in r["unfitted"]["sva"]
     assert r["check"] is None and r["falls_back"]
     # the unfitted arms play the policy's own sample: the same episodes as base
-    assert r["arms"]["sva"]["return"] == r["arms"]["base"]["return"]
+    assert r["arms"]["sva"]["return"] == r["arms"]["base"]["return"] == r["arms"]["paper"]["return"]
     assert r["arms"]["base"]["sva_minus_return"] == 0.0
+
+
+def test_the_paper_arm_fits_the_papers_qmodel_and_plays_its_act_rule(monkeypatch, tmp_path):
+    from sva_gym.presets import paper_preset
+
+    policy = sva_gym.EpsilonGreedyPolicy(lambda o: int(o[2] > 0), n_actions=2, epsilon=0.4, seed=0)
+    ds = sva_gym.ValueDataset()
+    sva_gym.SearchWrapper(gym.make("CartPole-v1", max_episode_steps=30), policy, num_candidates=4,
+                          num_simulations=4, rollout_depth=3, dataset=ds, seed=0).collect(
+        range(2), success="survive", progress=False)
+    s = gen.GenSettings(paper_benchmark="simpler")
+    unfitted = {}
+    arm = gen._paper_arm(policy, ds, s, unfitted)
+    preset = paper_preset("simpler")
+    assert arm.name == "paper" and unfitted == {}
+    best = arm.best
+    assert (best.selection, best.lambda_u, best.lambda_p, best.frequency, best.n) == (
+        "score", preset.act.lambda_u, preset.act.lambda_p, preset.act.frequency, s.n)
+    assert best.q_model.config == sva_gym.QModel(**asdict(preset.qmodel)).config
+    assert "paper" in gen.ARMS and "paper" in gen.GenSettings().arms

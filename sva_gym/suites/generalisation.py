@@ -61,7 +61,9 @@ TUNING = tuple((t, k) for t in MW_TUNING for k in MW_POLICIES) + tuple(
 HELD_OUT = tuple((t, k) for t in MW_HELD_OUT for k in MW_POLICIES) + tuple(
     (t, "ppo") for t in MUJOCO_HELD_OUT)
 CELLS = {"tuning": TUNING, "held-out": HELD_OUT}
-ARMS = ("base", "sva", "no-mcts", "oracle")
+# "paper": the SVA paper's Q-model recipe and act rule (sva_gym.presets.paper_preset(
+# GenSettings.paper_benchmark)) fitted on the same searched samples as "sva", no validation
+ARMS = ("base", "sva", "no-mcts", "paper", "oracle")
 SURVIVAL = ("InvertedPendulum-v5", "InvertedDoublePendulum-v5")  # success = reach the time limit
 RETURN_BASED = ("Hopper-v5", "Reacher-v5")  # no success signal: compared by episode return
 
@@ -87,6 +89,7 @@ class GenSettings:
     bc_seed: int = 5000  # reset seed of the first of them (never a search or eval seed)
     ppo_steps: int = 20_000
     arms: tuple[str, ...] = ARMS
+    paper_benchmark: str = "simpler"  # whose lambdas the "paper" arm plays (presets.PAPER_BENCHMARKS)
     qmodel: dict[str, Any] = field(default_factory=dict)  # QModel hyperparameters (default: none)
 
 
@@ -201,6 +204,8 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
             nm_arm, q_mc = fitted_arm(ds_mc, "no-mcts")
         check_nm = None if q_mc is None else q_mc.selection_check
         arms.append(nm_arm)
+    if "paper" in s.arms:
+        arms.append(_paper_arm(policy, ds, s, unfitted))
     if "oracle" in s.arms:
         arms.append(OracleArm(policy, n=s.oracle_n, depth=s.oracle_depth))
     validation = {}
@@ -227,6 +232,23 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
                     "total": round(time.perf_counter() - t0, 1)},
         "episodes": json.loads(res.to_json())["episodes"],
     }
+
+
+def _paper_arm(policy: Any, data: ValueDataset, s: GenSettings, unfitted: dict[str, str]) -> Any:
+    """The "paper" arm: the paper's Q-model fitted on ``data`` and played under its act rule
+    for ``s.paper_benchmark`` (its lambdas, exact-match ``log p``, the plain argmax); the
+    policy's own sample where no searched state has two distinct candidates."""
+    from sva_gym.presets import paper_preset, paper_rule
+
+    preset = paper_preset(s.paper_benchmark)
+    try:
+        q = preset.q_model(progress=False).fit(data)
+    except DatasetError as exc:
+        unfitted["paper"] = str(exc).split(";")[0]
+        return BaseArm(policy, name="paper")
+    act = preset.act
+    return BestOfNArm(policy, q, n=s.n, lambda_u=act.lambda_u, lambda_p=act.lambda_p,
+                      frequency=act.frequency, name="paper", **paper_rule())
 
 
 def _arm_table(res: EvalResults, ref: str = "sva") -> dict[str, Any]:
@@ -317,7 +339,7 @@ def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]
         rows.append(row)
     info_rows = [r for r in rows if r["rule"] in ("info", "survive")]
     mean = {}
-    for arm in ("base", "no-mcts", "oracle"):
+    for arm in ("base", "no-mcts", "paper", "oracle"):
         vals = [r[f"{arm}_diff"] for r in info_rows if f"{arm}_diff" in r]
         if vals:
             mean[f"sva_minus_{arm}"] = float(np.mean(vals))
