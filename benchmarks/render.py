@@ -384,12 +384,11 @@ def metaworld(rec: dict[str, Any], heading: str = "###") -> list[str]:
     for key, title in (("held_out", "held-out runs on fresh seeds, pooled"),):
         x = t[key]
         n_ep = next(r["episodes"] for r in x["arms"]["rows"] if r["arm"] == "sva")
+        prov = _pool_provenance(rec, x)
+        prov[2] += (" The record (`benchmarks/results/metaworld.json`) also holds a pool of "
+                    f"{len(t['confirmation']['runs'])} confirmation runs.")
         out += [f"{heading} {len(x['runs'])} {title}: {n_ep} episodes per arm", "",
-                *_pool_provenance(rec, x),
-                *md_table(MW_ARM_COLUMNS, _arm_rows(x["arms"]["rows"])), ""]
-    out += [f"The record (`benchmarks/results/metaworld.json`) also holds each run's command, "
-            "date, commit, settings and success per arm, and a pool of "
-            f"{len(t['confirmation']['runs'])} confirmation runs.", ""]
+                *prov, *md_table(MW_ARM_COLUMNS, _arm_rows(x["arms"]["rows"])), ""]
     sc = t["held_out"]["scale"]
     out += [f"{heading} Test-time scaling over the {sc['runs']} held-out runs", "",
             "Each scorer chooses among N of the policy's candidates at every decision, one "
