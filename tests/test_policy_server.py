@@ -74,21 +74,24 @@ def test_a_served_policy_draws_what_the_policy_draws_after_seed(server):
     assert server.stats()["items"] >= 6
 
 
+class _Conn:
+    """A connection that keeps what the server sends."""
+
+    def __init__(self):
+        self.sent = []
+
+    def send(self, value):
+        self.sent.append(value)
+
+
 def test_requests_waiting_together_are_one_sample_batch_call():
     from sva_gym.parallel.policy_server import _Served
-
-    class Conn:
-        def __init__(self):
-            self.sent = []
-
-        def send(self, value):
-            self.sent.append(value)
 
     served = _Served()
     key, has_log_prob, _ = served.open(f"{HERE}:counting_policy", "CartPole-v1", {}, 0)
     policy = served.policies[key]
     type(policy).calls.clear()
-    a, b = Conn(), Conn()
+    a, b = _Conn(), _Conn()
     s1, s2, s3 = (served.new_stream(key, s) for s in (1, 2, 3))
     obs = [np.zeros(4), np.ones(4), -np.ones(4)]
     served.handle([(a, ("sample", key, obs[:2], [3, 2], [s1, s2])), (b, ("sample", key, obs[2:], [4], [s3]))])
@@ -103,16 +106,9 @@ def test_requests_waiting_together_are_one_sample_batch_call():
 def test_a_merged_call_that_raises_is_served_request_by_request():
     from sva_gym.parallel.policy_server import _Served
 
-    class Conn:
-        def __init__(self):
-            self.sent = []
-
-        def send(self, value):
-            self.sent.append(value)
-
     served = _Served()
     key, _, _ = served.open(f"{HERE}:raising_policy", "CartPole-v1", {}, 0)
-    good, bad = Conn(), Conn()
+    good, bad = _Conn(), _Conn()
     streams = [served.new_stream(key, s) for s in (1, 2)]
     served.handle([(good, ("sample", key, [np.zeros(4)], [2], streams[:1])),
                    (bad, ("sample", key, [np.array([0, 0, 0.5, 0])], [2], streams[1:]))])
