@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sva_gym.sim.snapshots import AttributeSnapshot
+from sva_gym.sim.snapshots import AttributeSnapshot, StateParts
 
 _CLASSES = frozenset(
     {"CartPoleEnv", "AcrobotEnv", "MountainCarEnv", "Continuous_MountainCarEnv", "PendulumEnv"}
@@ -33,6 +33,18 @@ class ClassicControlAdapter:
 
     def set_state(self, env: Any, state: AttributeSnapshot) -> None:
         state.put(env)
+
+    def state_parts(self, env: Any) -> StateParts:
+        """The state is the attributes alone: ``sva_gym.snapshot`` takes them with the wrappers'."""
+        return StateParts(_SKIP, _nothing, _ignore)
+
+
+def _nothing() -> None:
+    return None
+
+
+def _ignore(saved: Any) -> None:
+    return None
 
 
 ADAPTER = ClassicControlAdapter()

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from sva_gym.errors import require_package
-from sva_gym.sim.snapshots import AttributeSnapshot
+from sva_gym.sim.snapshots import AttributeSnapshot, StateParts
 
 mujoco = require_package("mujoco", extra="mujoco")
 
@@ -248,6 +248,14 @@ class MujocoAdapter:
     def set_state(self, env: Any, state: MujocoState) -> None:
         physics_of(env.model, env.data).set(state.physics)
         state.attributes.put(env)
+
+    def state_parts(self, env: Any) -> StateParts:
+        """The state as ``get_state`` takes it, split for ``sva_gym.snapshot``'s one pass: the
+        plain attributes (less :attr:`skip`) and the physics, bound to ``env.model`` /
+        ``env.data``; attribute arrays that are views into the saved physics (Meta-World's
+        ``init_left_pad``) are not copied twice."""
+        phys = physics_of(env.model, env.data)
+        return StateParts(self._skip, phys.get, phys.set, pinned=("model", "data"), covered=phys.covers)
 
 
 ADAPTER = MujocoAdapter()

@@ -92,6 +92,21 @@ def test_restore_is_bit_exact(make, name):
     assert report.steps_compared >= 15
 
 
+@pytest.mark.sim
+@pytest.mark.parametrize(("make", "name"), [c for c in CASES if c.values[0] is not _robosuite])
+def test_restore_through_the_adapter_is_bit_exact(monkeypatch, make, name):
+    """The MuJoCo adapters' get_state / set_state, which snapshot uses where it cannot plan the
+    stack in one pass, are bit-exact too."""
+    from sva_gym.adapters.mujoco import MujocoAdapter, MujocoState
+
+    env = make(name)
+    monkeypatch.setattr(MujocoAdapter, "state_parts", None)
+    report = _check(env, make)
+    assert report.ok, str(report)
+    assert report.steps_compared >= 15
+    assert type(sva_gym.snapshot(env).state) is MujocoState
+
+
 def _no_attributes(env, state):
     """Keep the env's current Python attributes (as a physics-only restore would)."""
     from sva_gym.adapters.mujoco import MujocoState
@@ -137,6 +152,47 @@ def test_incomplete_snapshot_fails_the_check(monkeypatch, make, name, module, fo
     adapter = importlib.import_module(f"sva_gym.adapters.{module}").ADAPTER
     complete = adapter.set_state
     monkeypatch.setattr(adapter, "set_state", lambda env, state: complete(env, forget(env, state)))
+    monkeypatch.setattr(adapter, "state_parts", None, raising=False)  # every restore through set_state
+    report = _check(env, make)
+    assert report.ok is False
+    assert report.mismatch is not None
+    assert report.mismatch.field.startswith(field), str(report)
+
+
+def _parts_no_attributes(env, parts):
+    """One-pass parts that capture none of the env's attributes."""
+    import dataclasses
+
+    return dataclasses.replace(parts, exclude=frozenset(vars(env)))
+
+
+def _parts_no_derived(env, parts):
+    """One-pass parts whose restore keeps the derived arrays the env holds now."""
+    import dataclasses
+
+    from sva_gym.adapters.mujoco import MujocoState
+
+    def put(saved):
+        parts.put(_no_derived(env, MujocoState(saved, None)).physics)
+
+    return dataclasses.replace(parts, put=put)
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize(
+    ("make", "name", "module", "forget", "field"),
+    [
+        (_metaworld, "push-v3", "metaworld", _parts_no_attributes, "obs"),
+        (_gym_mujoco, "Ant-v5", "mujoco", _parts_no_derived, "reward"),
+    ],
+)
+def test_incomplete_one_pass_snapshot_fails_the_check(monkeypatch, make, name, module, forget, field):
+    """The MuJoCo adapters' state_parts (snapshot's one-pass path) are proven by the same checker."""
+    env = make(name)
+    adapter = importlib.import_module(f"sva_gym.adapters.{module}").ADAPTER
+    complete = type(adapter).state_parts
+    monkeypatch.setattr(adapter, "state_parts", lambda env: forget(env, complete(adapter, env)), raising=False)
+    monkeypatch.setattr(adapter, "set_state", None)  # never through the adapter's own restore
     report = _check(env, make)
     assert report.ok is False
     assert report.mismatch is not None
@@ -225,7 +281,8 @@ def test_raw_physics_bytes_are_mj_get_state_and_the_derived_arrays(make, name):
     mujoco.mj_getState(base.model, base.data, want, STATE_SPEC)
     derived = {f: getattr(base.data, f).copy() for f in DERIVED_FIELDS if f in phys.fields}
     snap = sva_gym.snapshot(env)
-    assert type(snap.state.physics[0]) is bytes  # immutable: whoever holds the snapshot cannot change it
+    assert type(snap.state) is tuple  # the one-pass path: the physics beside the planned attributes
+    assert type(snap.state[0]) is bytes  # immutable: whoever holds the snapshot cannot change it
     for _ in range(30):
         env.step(env.action_space.sample())
     sva_gym.restore(env, snap)

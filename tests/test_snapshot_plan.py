@@ -202,7 +202,20 @@ def test_classic_envs_restore_bit_exactly_through_the_plans(env_id):
     report = sva_gym.check_restore(env, warmup=20, horizon=30)
     assert report.ok, str(report)
     snap = sva_gym.snapshot(env)
-    assert snap.state._plan is not None and type(snap.wrappers[0]) is StackPlan
+    # the one pass: the env's attributes planned with the wrappers', nothing else to take
+    assert snap.state is None and type(snap.wrappers[0]) is StackPlan and snap.wrappers[0].with_base
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1"])
+def test_classic_envs_restore_bit_exactly_through_the_adapter(monkeypatch, env_id):
+    from sva_gym.adapters.classic import ClassicControlAdapter
+
+    monkeypatch.setattr(ClassicControlAdapter, "state_parts", None)
+    env = gym.make(env_id)
+    report = sva_gym.check_restore(env, warmup=20, horizon=30)
+    assert report.ok, str(report)
+    snap = sva_gym.snapshot(env)
+    assert snap.state._plan is not None and not snap.wrappers[0].with_base
 
 
 def test_the_restored_stack_equals_a_deep_copy_taken_at_the_snapshot():

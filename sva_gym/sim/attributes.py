@@ -406,32 +406,50 @@ class StackPlan:
     copied, objects and the ``skip`` names left alone. A capture is ``(shared,
     copies)``; a restore writes the shared values back with one ``dict.update`` per wrapper.
     A class with its own ``__setattr__`` or data descriptors keeps the general path.
+
+    With ``base_skip``, the layer below the wrappers (``layers[depth]``) is planned too, as
+    ``AttributeSnapshot.take(layer, base_skip)`` would take it, so that one capture holds
+    the whole stack's Python state. Its arrays for which ``covered(array)`` is true (views
+    into memory the adapter saves itself) are not copied: a capture checks that the
+    attribute still holds the same array (else it plans again), and a restore into the
+    same env puts that array back; a restore into another env built the same way leaves
+    that env's own view.
     """
 
-    __slots__ = ("head", "depth", "dicts", "nexts", "base", "lens", "getters", "types", "shared",
-                 "share_dicts", "share_layers", "share_slices", "mutable", "general")
+    __slots__ = ("head", "depth", "dicts", "wdicts", "nexts", "base", "lens", "getters", "types",
+                 "shared", "share_dicts", "share_layers", "share_slices", "mutable", "pinned",
+                 "pinned_get", "pinned_keys", "general", "with_base")
 
-    def __init__(self, layers: list[Any], depth: int, skip: frozenset[str]) -> None:
+    def __init__(self, layers: list[Any], depth: int, skip: frozenset[str],
+                 base_skip: frozenset[str] | None = None,
+                 covered: Callable[[Any], bool] | None = None) -> None:
         """``layers``: the stack, outermost first; its wrappers are ``layers[:depth]``."""
         self.head, self.depth = vars(layers[0]), depth
-        self.dicts = tuple(vars(w) for w in layers[:depth])
+        self.with_base = base_skip is not None
+        planned = layers[: depth + 1] if self.with_base else layers[:depth]
+        self.dicts = tuple(vars(w) for w in planned)
+        self.wdicts = self.dicts[:depth]
         self.nexts = tuple(layers[1 : depth + 1])  # never the head itself: the cache must not keep it alive
         self.base = vars(layers[-1])
-        self.general = any(not _writes_through_dict(type(w), vars(w)) for w in layers[:depth])
+        self.general = any(not _writes_through_dict(type(w), vars(w)) for w in planned)
         self.lens = tuple(map(len, self.dicts))
+        skips = [skip] * depth + ([base_skip] if base_skip is not None else [])
         # the values read on every call: all but the skipped names (their count is checked)
-        keys = [tuple(k for k in d if k not in skip) or ("env",) for d in self.dicts]
+        keys = [tuple(k for k in d if k not in s) or (next(iter(d), "env"),)
+                for d, s in zip(self.dicts, skips, strict=True)]
+        if self.general:  # never captured: AttributeSnapshot's general path takes these layers
+            keys = [("env",)] * len(keys)
         self.getters = tuple(_all_getter(k) for k in keys)
-        flat = tuple(_flat(map(_call, self.getters, self.dicts)))
+        flat = () if self.general else tuple(_flat(map(_call, self.getters, self.dicts)))
         self.types = tuple(map(type, flat))
         shared: list[int] = []  # indices into flat, laid out as the share getters read them
-        mutable, share_dicts, share_layers, slices = [], [], [], []
+        mutable, share_dicts, share_layers, slices, pinned = [], [], [], [], []
         i = 0
-        for layer, (d, names) in enumerate(zip(self.dicts, keys, strict=True)):
+        for layer, (d, names, s) in enumerate(zip(self.dicts, keys, skips, strict=True)):
             mine, where = [], []
-            for j, k in enumerate(names):
+            for j, k in enumerate(names if not self.general else ()):
                 v, index = flat[i + j], i + j
-                if k in skip:
+                if k in s:
                     continue
                 kind = type(v)
                 if kind in _IMMUTABLE or (kind not in _OPAQUE and isinstance(v, _SCALARS)):
@@ -440,7 +458,10 @@ class StackPlan:
                 elif kind in _OPAQUE:
                     continue
                 elif isinstance(v, np.ndarray):
-                    mutable.append((index, layer, k, _ARRAY, _copy_array))
+                    if layer == depth and covered is not None and covered(v):
+                        pinned.append((index, k, v))
+                    else:
+                        mutable.append((index, layer, k, _ARRAY, _copy_array))
                 elif kind is dict:
                     mutable.append((index, layer, k, 1, _copy_dict))
                 elif kind in (tuple, list, set, frozenset, collections.deque):
@@ -462,13 +483,17 @@ class StackPlan:
         self.share_dicts, self.share_layers = tuple(share_dicts), tuple(share_layers)
         self.share_slices = tuple(slices)
         self.mutable = tuple(mutable)
+        # covered arrays: the very objects the plan was made with (a view into saved memory)
+        self.pinned = tuple(v for _, _, v in pinned)
+        self.pinned_keys = tuple(k for _, k, _ in pinned)
+        self.pinned_get = _all_getter(tuple(i for i, _, _ in pinned)) if pinned else None
 
     def holds(self, head: dict[str, Any]) -> bool:
         """Whether the env whose ``vars`` is ``head`` still has this stack: the same layers and attribute counts."""
         if self.head is not head:
             return False
         try:
-            return (all(map(operator.is_, map(_env_of, self.dicts), self.nexts))
+            return (all(map(operator.is_, map(_env_of, self.wdicts), self.nexts))
                     and tuple(map(len, self.dicts)) == self.lens)
         except KeyError:
             return False
@@ -478,23 +503,36 @@ class StackPlan:
         flat = tuple(_flat(map(_call, self.getters, self.dicts)))
         if tuple(map(type, flat)) != self.types:
             return None
+        if self.pinned_get is not None and not all(map(operator.is_, self.pinned_get(flat), self.pinned)):
+            return None
         shared = self.shared(flat) if self.shared is not None else ()
         if not self.mutable:
             return self, shared, ()
         return self, shared, tuple([fn(flat[i]) for i, _, _, _, fn in self.mutable])
 
-    def restore(self, saved: tuple[StackPlan, tuple, tuple], dicts: tuple[dict, ...] | None = None) -> None:
-        """Write a :meth:`capture` back: into this plan's stack, or into the wrapper ``vars``
-        ``dicts`` of another stack built the same way."""
+    def restore(self, saved: tuple[StackPlan, tuple, tuple], dicts: tuple[dict, ...] | None = None,
+                covered: Callable[[Any], bool] | None = None) -> None:
+        """Write a :meth:`capture` back: into this plan's stack, or into the ``vars`` ``dicts``
+        of a stack built the same way (its wrappers, and its base env with ``base_skip``).
+
+        The covered arrays the plan kept uncopied go back into this plan's own stack, and
+        into ``dicts`` only where ``covered(array)`` says they view memory restored there.
+        """
         _, shared, copies = saved
         if dicts is None:
             dicts, share_dicts = self.dicts, self.share_dicts
-        else:  # another env built the same way: the same names, in its own layers
+            if self.pinned_keys:
+                dicts[-1].update(zip(self.pinned_keys, self.pinned, strict=False))
+        else:  # the same names, in these layers
             share_dicts = tuple(dicts[i] for i in self.share_layers)
+            if self.pinned_keys and covered is not None:
+                dicts[-1].update((k, v) for k, v in zip(self.pinned_keys, self.pinned, strict=True) if covered(v))
         # written back whole: `==` would take -0.0 for 0.0 (and 1 for 1.0 or True), and checking
-        # types and identity costs more than the updates
-        for d, (names, part) in zip(share_dicts, self.share_slices, strict=True):
-            d.update(zip(names, shared[part], strict=True))
+        # types and identity costs more than the updates (the lengths match: one plan made both)
+        for d, (names, part) in zip(share_dicts, self.share_slices, strict=False):
+            d.update(zip(names, shared[part], strict=False))
+        if not copies:
+            return
         for (_, layer, k, kind, copy_fn), v in zip(self.mutable, copies, strict=True):
             if v is _NOT_PLAIN:
                 continue

@@ -23,6 +23,7 @@ import ctypes
 import importlib
 import inspect
 import math
+import operator
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ __all__ = [
     "RestoreReport",
     "Snapshot",
     "SnapshotAdapter",
+    "StateParts",
     "capture_attributes",
     "check_restore",
     "find_adapter",
@@ -56,6 +58,12 @@ class SnapshotAdapter(Protocol):
     """Saves and restores the complete state of one family of base envs.
 
     ``env`` is always the *unwrapped* env; wrappers are handled by sva-gym.
+
+    An adapter whose state is the env's plain attributes plus one more part (MuJoCo's
+    physics) may also define ``state_parts(env) -> StateParts | None``: sva-gym then takes
+    those attributes in the same planned pass as the wrappers' (one capture for the whole
+    stack) and calls the parts' ``get`` / ``put`` for the rest. ``get_state`` /
+    ``set_state`` must still work; they are used where the stack cannot be planned.
     """
 
     name: str
@@ -65,6 +73,28 @@ class SnapshotAdapter(Protocol):
     def get_state(self, env: Any) -> Any: ...
 
     def set_state(self, env: Any, state: Any) -> None: ...
+
+
+@dataclass(frozen=True)
+class StateParts:
+    """An adapter's state of one env, split for :func:`snapshot`'s one-pass capture.
+
+    Attributes:
+        exclude: the env's attributes that are handles or configuration, never captured
+            (what ``get_state`` leaves out of its attribute capture).
+        get: ``get() -> saved``, the rest of the state (immutable, or never written by whoever holds it).
+        put: ``put(saved)`` writes a ``get()`` result back.
+        pinned: names of the env's attributes that ``get`` and ``put`` are bound to (the
+            simulator's handles); a snapshot checks that they still hold the same objects.
+        covered: ``covered(array) -> bool``, true for an attribute's array whose bytes
+            ``get`` saves (a view into the simulator's memory): it is not copied again.
+    """
+
+    exclude: frozenset[str]
+    get: Callable[[], Any]
+    put: Callable[[Any], None]
+    pinned: tuple[str, ...] = ()
+    covered: Callable[[Any], bool] | None = None
 
 
 @dataclass(frozen=True)
@@ -111,6 +141,7 @@ def register_adapter(
         if adapter is not None and not callable(getattr(adapter, method, None)):
             raise TypeError(f"adapter {name!r} has no method {method}(env, ...)")
     _REGISTRY.insert(0, _Entry(name, tuple(env_modules), module, adapter))
+    _PLANS.clear()  # an env may resolve to the new adapter now
 
 
 def _load(entry: _Entry) -> SnapshotAdapter:
@@ -316,10 +347,11 @@ class _EnvPlan:
     that generator (a seeded reset makes a new one).
     """
 
-    __slots__ = ("stack", "found", "registered", "rng", "rng_views")
+    __slots__ = ("stack", "found", "registered", "rng", "rng_views", "fused")
 
     def __init__(self, stack: StackPlan) -> None:
         self.stack = stack
+        self.fused: _Fused | None | bool = False  # False: not tried yet; None: not possible
         self.found: tuple[int, SnapshotAdapter] | None = None
         self.registered = -1
         self.rng: Any = _NO_RNG
@@ -342,7 +374,100 @@ class _EnvPlan:
             _rng_put(rng, saved)
 
 
+class _Fused:
+    """The one-pass plan of an env whose adapter gives :class:`StateParts`.
+
+    ``stack`` plans the wrappers' and the base env's attributes together and ``parts``
+    takes the rest; ``pinned`` are the objects the parts are bound to. :meth:`take` and
+    :meth:`put` make every check of the general path (the same layers and attribute
+    counts, the same value types, the same simulator objects) in a few C-level calls,
+    and decline where one fails, so that the caller plans again.
+    """
+
+    __slots__ = ("stack", "parts", "adapter", "depth", "by_lookup", "pinned_get", "pinned",
+                 "get", "put_parts", "env_plan", "name")
+
+    def __init__(self, stack: StackPlan, parts: StateParts, adapter: SnapshotAdapter, depth: int,
+                 env_plan: _EnvPlan, by_lookup: bool) -> None:
+        self.stack, self.parts, self.adapter, self.depth = stack, parts, adapter, depth
+        self.env_plan, self.by_lookup, self.name = env_plan, by_lookup, adapter.name
+        self.pinned_get = _all_getter_or_none(parts.pinned)
+        self.pinned = self.pinned_get(stack.base) if self.pinned_get is not None else ()
+        self.get, self.put_parts = parts.get, parts.put
+
+    def serves(self, adapter: tuple[int, SnapshotAdapter] | None) -> bool:
+        """Whether a call with ``adapter`` (or none: ``find_adapter``'s answer) resolves to this plan."""
+        if adapter is None:
+            return self.by_lookup
+        return adapter[1] is self.adapter and adapter[0] == self.depth
+
+    def holds(self, head: dict[str, Any]) -> bool:
+        """Whether the env whose ``vars`` is ``head`` still has the stack and the simulator
+        objects this plan was made for (``StackPlan.holds``, inlined: this is the hot path)."""
+        stack = self.stack
+        if stack.head is not head or tuple(map(len, stack.dicts)) != stack.lens:
+            return False
+        try:
+            if not all(map(operator.is_, map(_env_of, stack.wdicts), stack.nexts)):
+                return False
+        except KeyError:
+            return False
+        return self.pinned_get is None or all(map(operator.is_, self.pinned_get(stack.base), self.pinned))
+
+    def take(self, head: dict[str, Any]) -> Snapshot | None:
+        """A snapshot of the env whose ``vars`` is ``head``, or None if the plan no longer holds."""
+        if not self.holds(head):
+            return None
+        stack = self.stack
+        saved = stack.capture()
+        if saved is None:
+            return None
+        snap = _new_snapshot(Snapshot)
+        vars(snap).update(adapter=self.name, depth=self.depth, state=self.get(), wrappers=saved,
+                          rng_state=self.env_plan.rng_save(stack.base.get("_np_random")))
+        return snap
+
+    def put(self, head: dict[str, Any], snap: Snapshot) -> bool:
+        """Restore ``snap`` (taken with this plan) into the env whose ``vars`` is ``head``;
+        False, with nothing written, if the plan no longer holds."""
+        if not self.holds(head):
+            return False
+        self.put_parts(snap.state)
+        self.stack.restore(snap.wrappers)
+        if snap.rng_state is not None:
+            self.env_plan.rng_put(self.stack.base.get("_np_random"), snap.rng_state)
+        return True
+
+
+def _never(value: Any) -> bool:
+    return False
+
+
+def _all_getter_or_none(keys: tuple[str, ...]) -> Callable[[Any], tuple] | None:
+    if not keys:
+        return None
+    return operator.itemgetter(*keys) if len(keys) > 1 else operator.itemgetter(*keys, *keys)
+
+
+def _fuse(env: gym.Env, plan: _EnvPlan, depth: int, adapter: SnapshotAdapter) -> _Fused | None:
+    """A :class:`_Fused` plan for ``env``, or None where the adapter gives no parts, the
+    adapter covers a layer above the base env, or a layer's class needs the general path."""
+    state_parts = getattr(adapter, "state_parts", None)
+    layers = _layers(env)
+    if state_parts is None or depth != len(layers) - 1:
+        return None
+    parts = state_parts(layers[-1])
+    if parts is None:
+        return None
+    stack = StackPlan(layers, depth, _WRAPPER_SKIP, base_skip=parts.exclude, covered=parts.covered)
+    if stack.general or any(k not in stack.base for k in parts.pinned):
+        return None
+    by_lookup = plan.found is not None and plan.found[1] is adapter and plan.found[0] == depth
+    return _Fused(stack, parts, adapter, depth, plan, by_lookup)
+
+
 _PLANS: dict[int, _EnvPlan] = {}
+_env_of = operator.itemgetter("env")
 
 
 def _env_plan(
@@ -358,12 +483,19 @@ def _env_plan(
             adapter = plan.found
         if adapter[0] == plan.stack.depth:
             return plan, adapter
-    found = adapter or find_adapter(env)
+    if adapter is None:
+        looked_up = find_adapter(env)
+    else:  # looked up too, once per plan, so that later calls without an adapter take this plan
+        try:
+            looked_up = find_adapter(env)
+        except SnapshotUnsupportedError:
+            looked_up = None
+    found = adapter or looked_up
     if len(_PLANS) > 64:  # envs come and go; keep the cache small
         _PLANS.clear()
     plan = _PLANS[id(env)] = _EnvPlan(StackPlan(_layers(env), found[0], _WRAPPER_SKIP))
-    if adapter is None:
-        plan.found, plan.registered = found, len(_REGISTRY)
+    if looked_up is not None:  # find_adapter's answer, for the calls that give no adapter
+        plan.found, plan.registered = looked_up, len(_REGISTRY)
     return plan, found
 
 
@@ -409,7 +541,21 @@ def snapshot(env: gym.Env, *, adapter: tuple[int, SnapshotAdapter] | None = None
     >>> bool((env.step(1)[0] == first).all())
     True
     """
+    plan = _PLANS.get(id(env))
+    if plan is not None:  # the one-pass plan, when it still holds
+        fused = plan.fused
+        if type(fused) is _Fused and fused.serves(adapter):
+            snap = fused.take(vars(env))
+            if snap is not None:
+                return snap
     plan, (depth, adapter) = _env_plan(env, adapter)
+    if plan.fused is not None:
+        # (re)plan the one pass: first use, or the layout or a value's type changed
+        fused = plan.fused = _fuse(env, plan, depth, adapter)
+        if fused is not None:
+            snap = fused.take(vars(env))
+            if snap is not None:
+                return snap
     stack = plan.stack
     wrappers = None if stack.general else stack.capture()
     if wrappers is None:
@@ -442,6 +588,16 @@ def restore(
     """
     if type(snap) is not Snapshot and not isinstance(snap, Snapshot):
         raise TypeError(f"restore expects a sva_gym.Snapshot, got {type(snap).__name__}")
+    wrappers = snap.wrappers
+    saved_plan = wrappers[0] if wrappers else None
+    one_pass = type(saved_plan) is StackPlan and saved_plan.with_base
+    if one_pass:
+        plan = _PLANS.get(id(env))
+        if plan is not None:
+            fused = plan.fused
+            if type(fused) is _Fused and fused.stack is saved_plan and fused.serves(adapter) \
+                    and fused.put(vars(env), snap):
+                return
     plan, (depth, adapter) = _env_plan(env, adapter)
     if adapter.name != snap.adapter or depth != snap.depth:
         raise ValueError(
@@ -450,16 +606,26 @@ def restore(
             "was taken from"
         )
     stack = plan.stack
-    adapter.set_state(stack.nexts[-1] if depth else env, snap.state)
-    wrappers = snap.wrappers
-    if wrappers and type(wrappers[0]) is StackPlan:
-        saved_plan = wrappers[0]
-        # into the stack it was taken from, or into another env built the same way
-        dicts = None if saved_plan.head is stack.head else tuple(vars(w) for w in _layers(env)[:depth])
-        saved_plan.restore(wrappers, dicts)
+    if one_pass:  # taken in one pass: this env's parts, then every layer's attributes
+        state_parts = getattr(adapter, "state_parts", None)
+        parts = state_parts(stack.nexts[-1] if depth else env) if state_parts is not None else None
+        if parts is None:
+            raise ValueError(f"snapshot was taken in one pass with adapter {snap.adapter!r}, whose "
+                             "adapter here gives no state_parts; restore it into the env it was taken from")
+        parts.put(snap.state)
+        # the layers as they are now (the env, or another built the same way); views the plan
+        # kept uncopied are put back only where they view memory these parts just restored
+        saved_plan.restore(wrappers, tuple(vars(w) for w in _layers(env)[: depth + 1]),
+                           covered=parts.covered or _never)
     else:
-        for layer, saved in zip(_layers(env)[:depth], wrappers, strict=True):
-            saved.put(layer)
+        adapter.set_state(stack.nexts[-1] if depth else env, snap.state)
+        if type(saved_plan) is StackPlan:
+            # into the stack it was taken from, or into another env built the same way
+            dicts = None if saved_plan.head is stack.head else tuple(vars(w) for w in _layers(env)[:depth])
+            saved_plan.restore(wrappers, dicts)
+        else:
+            for layer, saved in zip(_layers(env)[:depth], wrappers, strict=True):
+                saved.put(layer)
     if snap.rng_state is not None:
         plan.rng_put(stack.base.get("_np_random"), snap.rng_state)
 
