@@ -51,11 +51,9 @@ from sva_gym.sim.rollout import (
     Episode,
     SuccessFn,
     as_candidates,
-    execute,
     finite_obs,
-    nonfinite_reward,
     policy_error,
-    step_raised,
+    rollout_steps,
     success_fn,
 )
 
@@ -579,68 +577,34 @@ class LockstepSearch:
 
     def _evaluate(self, run: _Run, f: _Flight, state: Any, obs: Any,
                   depth: int) -> Generator[Request, Any, tuple[float, tuple[Any, float] | None]]:
-        """``EnvCallbacks.evaluate`` with :func:`~sva_gym.sim.rollout.policy_rollout`'s loop, each
+        """``EnvCallbacks.evaluate`` driving :func:`~sva_gym.sim.rollout.rollout_steps`, each
         decision's ``sample(obs, 1)`` a request: the same steps, the same arithmetic."""
         w, cb, st = run.w, run.cb, run.w.stats
-        env, shape, gamma, guard, probe = w.env, w.action_shape, w.gamma, cb.guard, cb.probe
-        nd, clock, isfinite = len(shape), time.perf_counter, math.isfinite
+        guard = cb.guard
         self._take(run, f)
         if cb.at is not state:
             w.restore_state(state)
         cb.at = None
-        g, disc, ended = 0.0, 1.0, False
-        step_t = [0.0]
-        steps = 0
+        steps = rollout_steps(w.env, obs, depth, action_shape=w.action_shape, gamma=w.gamma, stats=st,
+                              guard=guard, probe=cb.probe)
         try:
-            for _ in range(depth):
+            want = next(steps)
+            while True:
                 run.holder = f
-                raw = yield ("sample", obs, 1)
+                raw = yield ("sample", want, 1)
                 if run.holder is not f:  # another simulation used the env meanwhile
                     self._take(run, f)
                 run.holder = f
-                cand = raw[0]
-                if probe is not None or np.ndim(cand) != nd:  # a chunk, or a probed step
-                    try:
-                        ex = execute(env, cand, action_ndim=nd, gamma=gamma, step_time=step_t,
-                                     guard=guard, probe=probe)
-                    except EnvError as exc:
-                        steps += getattr(exc, "steps", 0) + 1
-                        raise
-                    steps += ex.steps
-                    g += disc * ex.reward
-                    disc *= gamma**ex.steps
-                    obs = ex.obs
-                    if ex.done:
-                        ended = True
-                        break
-                    continue
-                t0 = clock()
-                try:
-                    obs, r, terminated, truncated, info = env.step(cand)
-                except Exception as exc:
-                    step_t[0] += clock() - t0
-                    steps += 1
-                    if not guard:
-                        raise
-                    raise step_raised(exc, 0) from exc
-                step_t[0] += clock() - t0
-                steps += 1
-                r = float(r)
-                if not isfinite(r):
-                    raise nonfinite_reward(r, 0)
-                g += disc * (0.0 + r)
-                disc *= gamma
-                if terminated or truncated:
-                    ended = True
-                    break
+                want = steps.send(raw)
+        except StopIteration as done:
+            g, obs, disc, _, ended, _ = done.value
         except EnvError as exc:
             if not guard:
                 raise
             st.add_failure(str(exc))
             raise BranchFailed(str(exc)) from exc
         finally:
-            st.step_seconds += step_t[0]
-            st.env_steps += steps
+            steps.close()
             if run.holder is f:
                 run.holder = None
         if guard and not finite_obs(obs):

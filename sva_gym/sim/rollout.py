@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Generator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -313,7 +313,8 @@ def policy_rollout(
     The one look-ahead of the package: the search's leaf evaluation, the
     "without MCTS" returns, the oracle and the duel all run it. Each decision is
     ``policy.sample(obs, 1)[0]``, executed whole (a chunk step by step); it stops
-    early when the episode terminates or truncates.
+    early when the episode terminates or truncates. The steps are
+    :func:`rollout_steps`'s, which the lockstep search drives with batched samples.
 
     Returns ``(discounted return, last obs, gamma ** steps, env steps, ended,
     success)``: ``ended`` is true when the episode ended inside the rollout,
@@ -331,6 +332,51 @@ def policy_rollout(
     Raises:
         PolicyError: the policy raised or returned a malformed candidate.
         EnvError: a NaN/inf reward (or, guarded, a step that raised or went unstable).
+    """
+    clock = time.perf_counter
+    steps_gen = rollout_steps(env, obs, depth, action_shape=action_shape, gamma=gamma, stats=stats,
+                              guard=guard, probe=probe, ret=ret, discount=discount)
+    send = steps_gen.send
+    pol_t = 0.0
+    calls = 0
+    try:
+        want = next(steps_gen)
+        while True:
+            t0 = clock()
+            try:
+                raw = policy.sample(want, 1)
+            except Exception as exc:
+                pol_t += clock() - t0
+                raise policy_error(exc, want, 1) from exc
+            pol_t += clock() - t0
+            calls += 1
+            want = send(raw)
+    except StopIteration as done:
+        return done.value
+    finally:
+        steps_gen.close()  # its stats now, when the policy raised while it waited
+        if stats is not None:
+            stats.policy_seconds += pol_t
+            stats.policy_calls += calls
+
+
+def rollout_steps(
+    env: gym.Env,
+    obs: Any,
+    depth: int,
+    *,
+    action_shape: tuple[int, ...],
+    gamma: float,
+    stats: Any = None,
+    guard: bool = False,
+    probe: Callable[[], int] | None = None,
+    ret: float = 0.0,
+    discount: float = 1.0,
+) -> Generator[Any, Any, tuple[float, Any, float, int, bool, bool]]:
+    """:func:`policy_rollout`'s steps as a generator: it yields each observation that needs a
+    decision, is sent the policy's ``sample(obs, 1)`` result for it, and returns what
+    :func:`policy_rollout` returns. ``stats.step_seconds`` / ``env_steps`` are incremented
+    here, also when it raises; the caller times the policy.
 
     This is the search's hot path (rollouts are most of its env steps): with an
     8 us env step the call layers of :func:`execute` cost as much as the step, so
@@ -342,19 +388,11 @@ def policy_rollout(
     one = (1, *shape)
     ndarray, isfinite, add_reduce = np.ndarray, math.isfinite, np.add.reduce
     g, disc, ended, success = ret, discount, False, False
-    pol_t = 0.0
     step_t = [0.0]
-    calls = steps = 0
+    steps = 0
     try:
         for _ in range(depth):
-            t0 = clock()
-            try:
-                raw = policy.sample(obs, 1)
-            except Exception as exc:
-                pol_t += clock() - t0
-                raise policy_error(exc, obs, 1) from exc
-            pol_t += clock() - t0
-            calls += 1
+            raw = yield obs
             # as_candidates(raw, 1, shape)[0]; its fast-path test, inlined (one action of `shape`)
             kind = raw.dtype.kind if type(raw) is ndarray and raw.shape == one else ""
             if kind and (kind in "iub" or (kind == "f" and isfinite(add_reduce(raw, None)))):
@@ -404,8 +442,6 @@ def policy_rollout(
                 break
     finally:
         if stats is not None:
-            stats.policy_seconds += pol_t
-            stats.policy_calls += calls
             stats.step_seconds += step_t[0]
             stats.env_steps += steps
     return g, obs, disc, steps, ended, success
