@@ -140,8 +140,10 @@ def test_run_jobs_refuses_what_the_policy_server_cannot_do(tmp_path):
     with pytest.raises(PolicyError, match="a policy server serves policies with sample_batch"):
         run_jobs(jobs, tmp_path / "random", workers=0, progress=False, policy_server=True)
     assert not (tmp_path / "random").exists()
-    with pytest.raises(ValueError, match="policy_server runs with the process pool"):
-        run_jobs(jobs, tmp_path / "ray", workers=2, backend="ray", progress=False, policy_server=True)
+    with pytest.raises(ValueError, match="policy_server serves workers on this machine"):
+        run_jobs(jobs, tmp_path / "ray", workers=2, backend="ray", address="ray://head:10001",
+                 progress=False, policy_server=True)
+    assert not (tmp_path / "ray").exists()
 
 
 def test_a_policy_error_in_the_server_fails_the_job_with_its_message(tmp_path):
@@ -163,6 +165,23 @@ def test_cli_search_with_the_policy_server_writes_the_same_dataset(tmp_path):
     assert search(tmp_path / "ref") == 0
     assert search(tmp_path / "served", "--policy-server", "--lockstep", "2") == 0
     assert shard_bytes(tmp_path / "served") == shard_bytes(tmp_path / "ref")
+
+
+@pytest.mark.slow
+def test_local_ray_workers_share_the_policy_server(tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'sva-gym[ray]')")
+    jobs = make_jobs("CartPole-v1", CARTPOLE_POLICY, range(4), env_kwargs={"max_episode_steps": 30}, settings=TINY)
+    ref = run_jobs(jobs, tmp_path / "ref", workers=0, progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        served = run_jobs(jobs, tmp_path / "ray", workers=2, backend="ray", progress=False,
+                          policy_server=True, lockstep=2)
+    finally:
+        ray.shutdown()
+    assert served.complete and ref.samples > 0
+    assert shard_bytes(tmp_path / "ray") == shard_bytes(tmp_path / "ref")
+    log = (tmp_path / "ray" / "_sva_run" / "logs" / "job-00000.log").read_text()
+    assert "batched policy (served by the policy server)" in log
 
 
 def test_a_forked_worker_makes_its_own_connection(tmp_path):

@@ -670,7 +670,7 @@ def _parser(preset: Any = None) -> argparse.ArgumentParser:
     s.add_argument("--policy-server", action="store_true",
                    help="one process holds the policy (e.g. on the GPU) and serves the sample "
                    "requests of every worker, merging those waiting at once into one sample_batch "
-                   "call; needs a policy with sample_batch and new_stream (process pool or --workers 0)")
+                   "call; needs a policy with sample_batch and new_stream (process pool, a local Ray or --workers 0)")
     s.add_argument("--backend", choices=("process", "ray"), default="process",
                    help="local process pool, or Ray tasks (pip install \"sva-gym[ray]\")")
     s.add_argument("--address", default=None, help="Ray cluster address (default: a local Ray)")

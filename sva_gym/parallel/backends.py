@@ -144,7 +144,7 @@ def _kill_pool(pool: Any) -> None:
 
 def _run_ray(
     jobs: list[JobSpec], *, workers: int, max_retries: int, address: str | None,
-    progress_dir: str | None = None, lockstep: int = 1, **_: Any,
+    progress_dir: str | None = None, lockstep: int = 1, policy_server: Any = None, **_: Any,
 ) -> Iterator[JobOutput | tuple[JobSpec, str] | None]:
     from sva_gym.errors import require_package
 
@@ -161,7 +161,8 @@ def _run_ray(
     remote = ray.remote(num_cpus=1, max_retries=max_retries)(run_job if lockstep <= 1 else run_job_batch)
     # progress files only help where workers share the driver's filesystem (a local Ray)
     where = None if address else progress_dir
-    refs = {remote.remote(unit[0] if lockstep <= 1 else unit, where): unit for unit in units}
+    # the policy server's address is a Unix socket: run_jobs passes one only for a local Ray
+    refs = {remote.remote(unit[0] if lockstep <= 1 else unit, where, policy_server): unit for unit in units}
     try:
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)

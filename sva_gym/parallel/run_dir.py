@@ -361,8 +361,9 @@ def run_jobs(
             serves the ``sample`` requests of every worker, merging those waiting at once into
             one ``sample_batch`` call. The policy must be a
             :class:`~sva_gym.protocols.BatchedPolicy`; the dataset is the one the workers' own
-            policies give under the same condition as ``lockstep``'s. The process pool and the
-            in-process run support it, Ray does not.
+            policies give under the same condition as ``lockstep``'s. The process pool, a local
+            Ray (no ``address``) and the in-process run support it; the server listens on a Unix
+            socket, so a Ray cluster does not.
 
     Returns:
         A :class:`RunSummary`. Jobs that raised are listed in ``failed`` (their logs
@@ -394,9 +395,10 @@ def run_jobs(
         raise ValueError(f"unknown backend {backend!r}; expected one of 'process', 'ray'")
     if isinstance(lockstep, bool) or not isinstance(lockstep, int) or lockstep < 1:
         raise ValueError(f"lockstep must be a whole number >= 1, got {lockstep!r}")
-    if policy_server and backend == "ray" and workers > 0:
-        raise ValueError("policy_server runs with the process pool or in this process (workers=0); "
-                         "Ray workers call their own policies")
+    if policy_server and backend == "ray" and workers > 0 and address is not None:
+        raise ValueError("policy_server serves workers on this machine (a Unix socket): it runs with "
+                         "the process pool, a local Ray (no address) or in this process (workers=0); "
+                         "on a Ray cluster each worker calls its own policy, so drop policy_server")
     root = Path(out)
     # every check that can fail on bad input runs before anything under ``out`` is created
     _check_out(root)
