@@ -189,3 +189,37 @@ def test_a_forked_worker_makes_its_own_connection(tmp_path):
     ref = run_jobs(jobs, tmp_path / "ref", workers=0, progress=False)
     forked = run_jobs(jobs, tmp_path / "fork", workers=2, progress=False, policy_server=True, mp_context="fork")
     assert forked.complete and shard_bytes(tmp_path / "fork") == shard_bytes(tmp_path / "ref") and ref.samples
+
+
+def test_a_ray_session_across_machines_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    import sys
+    import types
+
+    fake = types.ModuleType("ray")
+    fake.is_initialized = lambda: True
+    fake.nodes = lambda: [{"Alive": True}, {"Alive": True}, {"Alive": False}]
+    client = types.SimpleNamespace(is_connected=lambda: False)
+    fake.util = types.SimpleNamespace(client=types.SimpleNamespace(ray=client))
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    jobs = make_jobs("CartPole-v1", CARTPOLE_POLICY, range(2), settings=TINY)
+    with pytest.raises(ValueError, match="on a Ray cluster each worker calls its own policy"):
+        run_jobs(jobs, tmp_path / "ray", workers=2, backend="ray", progress=False, policy_server=True)
+    assert not (tmp_path / "ray").exists()
+    fake.nodes = lambda: [{"Alive": True}, {"Alive": False}]  # one live node: this machine
+    from sva_gym.parallel.backends import ray_spans_machines
+
+    assert ray_spans_machines() is False
+    client.is_connected = lambda: True  # a Ray client: the workers are elsewhere
+    assert ray_spans_machines() is True
+
+
+def test_a_connection_to_a_stopped_server_is_closed_when_the_next_one_is_made():
+    from sva_gym.parallel import policy_server as ps
+
+    with PolicyServer() as first:
+        old = first.address.connection()
+        first.address.policy(CARTPOLE_POLICY, "CartPole-v1")
+    with PolicyServer() as second:
+        second.address.policy(CARTPOLE_POLICY, "CartPole-v1")
+        assert old.closed and first.address.path not in ps._CONNECTIONS
+        assert second.address.path in ps._CONNECTIONS

@@ -194,3 +194,30 @@ def test_a_one_pass_snapshot_restores_into_another_env_built_the_same_way(adapte
         assert wr == gr
     assert b.unwrapped.view.base is b.unwrapped.sim.buf  # b keeps its own view
     assert a._elapsed_steps == 6 and b._elapsed_steps == 6
+
+
+def test_a_renamed_attribute_takes_a_new_plan():
+    env = gym.make("CartPole-v1")
+    env.reset(seed=0)
+    first = sva_gym.snapshot(env)
+    base = env.unwrapped
+    base.renamed = vars(base).pop("steps_beyond_terminated")  # the same count of names
+    env._moved = vars(env).pop("_elapsed_steps")  # a wrapper's too
+    again = sva_gym.snapshot(env)
+    assert again.wrappers[0] is not first.wrappers[0]
+    base.renamed, env._moved = 5, 7
+    sva_gym.restore(env, again)
+    assert base.renamed is None and env._moved == 0
+
+
+def test_a_skipped_attribute_swapped_for_a_new_one_is_captured():
+    env = gym.make("CartPole-v1")
+    env.reset(seed=0)
+    sva_gym.snapshot(env)
+    base = env.unwrapped
+    del base.isopen  # skipped (a rendering flag): the count stays, the names change
+    base.extra = 1
+    snap = sva_gym.snapshot(env)
+    base.extra = 2
+    sva_gym.restore(env, snap)
+    assert base.extra == 1

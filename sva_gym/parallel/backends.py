@@ -142,6 +142,21 @@ def _kill_pool(pool: Any) -> None:
             p.join(timeout=5)
 
 
+def ray_spans_machines() -> bool:
+    """Whether this process is attached to a Ray session whose workers may run on other machines
+    (a Ray client connection, or more than one live node); False when Ray is not imported or
+    not initialised (``run_jobs`` then starts a local one)."""
+    import sys
+
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return False
+    with contextlib.suppress(Exception):
+        if ray.util.client.ray.is_connected():
+            return True
+    return sum(1 for node in ray.nodes() if node.get("Alive")) > 1
+
+
 def _run_ray(
     jobs: list[JobSpec], *, workers: int, max_retries: int, address: str | None,
     progress_dir: str | None = None, lockstep: int = 1, policy_server: Any = None, **_: Any,

@@ -289,6 +289,7 @@ class ServerAddress:
         if conn is None or conn.closed or pid != os.getpid():  # a forked child makes its own
             from multiprocessing.connection import Client
 
+            _forget_stopped_servers()
             conn = Client(self.path, family="AF_UNIX", authkey=self.authkey)
             _CONNECTIONS[self.path] = (os.getpid(), conn)
         return conn
@@ -310,6 +311,17 @@ class ServerAddress:
         if has_lp:
             cls = _RemoteLogProbBatchPolicy if has_lpb else _RemoteLogProbPolicy
         return cls(conn, key, policy_spec)
+
+
+def _forget_stopped_servers() -> None:
+    """Close this process's connections to servers that have stopped (their socket is gone): a
+    long-lived worker (a reused Ray worker) serves one run after another."""
+    for path, (pid, conn) in list(_CONNECTIONS.items()):
+        if not os.path.exists(path):
+            del _CONNECTIONS[path]
+            if pid == os.getpid():
+                with contextlib.suppress(OSError):
+                    conn.close()
 
 
 def _call(conn: Any, *msg: Any) -> Any:

@@ -61,7 +61,7 @@ import numpy as np
 
 from sva_gym.data.dataset import DatasetWriter
 from sva_gym.errors import DatasetError, SvaError
-from sva_gym.parallel.backends import BACKENDS
+from sva_gym.parallel.backends import BACKENDS, ray_spans_machines
 from sva_gym.parallel.jobs import JobOutput, JobSpec, SearchSettings, make_jobs, preflight_job, run_job
 
 __all__ = [
@@ -395,7 +395,7 @@ def run_jobs(
         raise ValueError(f"unknown backend {backend!r}; expected one of 'process', 'ray'")
     if isinstance(lockstep, bool) or not isinstance(lockstep, int) or lockstep < 1:
         raise ValueError(f"lockstep must be a whole number >= 1, got {lockstep!r}")
-    if policy_server and backend == "ray" and workers > 0 and address is not None:
+    if policy_server and backend == "ray" and workers > 0 and (address is not None or ray_spans_machines()):
         raise ValueError("policy_server serves workers on this machine (a Unix socket): it runs with "
                          "the process pool, a local Ray (no address) or in this process (workers=0); "
                          "on a Ray cluster each worker calls its own policy, so drop policy_server")

@@ -391,9 +391,21 @@ _flat = itertools.chain.from_iterable
 _env_of = operator.itemgetter("env")
 
 
-def _all_getter(keys: tuple[str, ...]) -> Callable[[Any], tuple]:
-    """``itemgetter`` over ``keys`` that always returns a tuple (a lone key is looked up twice)."""
+def _all_getter(keys: tuple[Any, ...]) -> Callable[[Any], tuple]:
+    """``itemgetter`` over ``keys`` that always returns a tuple of :func:`_width` values (a lone
+    key is looked up twice)."""
+    if not keys:
+        return _no_values
     return operator.itemgetter(*keys) if len(keys) > 1 else operator.itemgetter(*keys, *keys)
+
+
+def _no_values(d: Any) -> tuple:
+    return ()
+
+
+def _width(keys: tuple[Any, ...]) -> int:
+    """How many values :func:`_all_getter` over ``keys`` returns."""
+    return 2 if len(keys) == 1 else len(keys)
 
 
 class StackPlan:
@@ -418,7 +430,7 @@ class StackPlan:
 
     __slots__ = ("head", "depth", "dicts", "wdicts", "nexts", "base", "lens", "getters", "types",
                  "shared", "share_dicts", "share_layers", "share_slices", "mutable", "pinned",
-                 "pinned_get", "pinned_keys", "general", "with_base")
+                 "pinned_get", "pinned_keys", "general", "with_base", "skipped")
 
     def __init__(self, layers: list[Any], depth: int, skip: frozenset[str],
                  base_skip: frozenset[str] | None = None,
@@ -435,11 +447,14 @@ class StackPlan:
         self.lens = tuple(map(len, self.dicts))
         skips = [skip] * depth + ([base_skip] if base_skip is not None else [])
         # the values read on every call: all but the skipped names (their count is checked)
-        keys = [tuple(k for k in d if k not in s) or (next(iter(d), "env"),)
-                for d, s in zip(self.dicts, skips, strict=True)]
+        # the values read on every call: all but the skipped names. The skipped names are looked
+        # up too (not read): the same count of names, all present, is the same set of names
+        keys = [tuple(k for k in d if k not in s) for d, s in zip(self.dicts, skips, strict=True)]
+        skipped = [tuple(k for k in d if k in s) for d, s in zip(self.dicts, skips, strict=True)]
         if self.general:  # never captured: AttributeSnapshot's general path takes these layers
-            keys = [("env",)] * len(keys)
+            keys = skipped = [()] * len(keys)
         self.getters = tuple(_all_getter(k) for k in keys)
+        self.skipped = tuple(_all_getter(k) for k in skipped)
         flat = () if self.general else tuple(_flat(map(_call, self.getters, self.dicts)))
         self.types = tuple(map(type, flat))
         shared: list[int] = []  # indices into flat, laid out as the share getters read them
@@ -478,7 +493,7 @@ class StackPlan:
                 share_layers.append(layer)
                 slices.append((tuple(mine), slice(start, start + len(mine))))
                 assert len(shared) == start + width
-            i += max(2, len(names))
+            i += _width(names)
         self.shared = operator.itemgetter(*shared) if shared else None  # 0 or 2+ indices
         self.share_dicts, self.share_layers = tuple(share_dicts), tuple(share_layers)
         self.share_slices = tuple(slices)
@@ -499,8 +514,12 @@ class StackPlan:
             return False
 
     def capture(self) -> tuple[StackPlan, tuple, tuple] | None:
-        """``(self, shared, copies)``, or None if a value changed type (plan again)."""
-        flat = tuple(_flat(map(_call, self.getters, self.dicts)))
+        """``(self, shared, copies)``, or None if a name is gone or a value changed type (plan again)."""
+        try:
+            flat = tuple(_flat(map(_call, self.getters, self.dicts)))
+            tuple(map(_call, self.skipped, self.dicts))  # looked up: a KeyError if one is gone
+        except KeyError:  # an attribute renamed (the same count of names)
+            return None
         if tuple(map(type, flat)) != self.types:
             return None
         if self.pinned_get is not None and not all(map(operator.is_, self.pinned_get(flat), self.pinned)):

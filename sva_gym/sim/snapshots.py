@@ -408,11 +408,10 @@ class _Fused:
         if stack.head is not head or tuple(map(len, stack.dicts)) != stack.lens:
             return False
         try:
-            if not all(map(operator.is_, map(_env_of, stack.wdicts), stack.nexts)):
-                return False
-        except KeyError:
+            return (all(map(operator.is_, map(_env_of, stack.wdicts), stack.nexts))
+                    and (self.pinned_get is None or all(map(operator.is_, self.pinned_get(stack.base), self.pinned))))
+        except KeyError:  # a wrapper's env, or a simulator handle, renamed
             return False
-        return self.pinned_get is None or all(map(operator.is_, self.pinned_get(stack.base), self.pinned))
 
     def take(self, head: dict[str, Any]) -> Snapshot | None:
         """A snapshot of the env whose ``vars`` is ``head``, or None if the plan no longer holds."""
