@@ -2,7 +2,8 @@
 
 ``Q(s, a)`` is a backbone over the (normalised) observation and candidate
 action followed by an ensemble of ``num_heads`` value heads, each
-``Dropout(0.1) -> Linear(d, 512) -> GELU -> Linear(512, 1)``. Targets are
+``Dropout(dropout) -> Linear(d, head_hidden) -> GELU -> Linear(head_hidden, 1)``
+(``QModelConfig``: 0.1 and 128 by default). Targets are
 normalised by the training set's mean and std; the loss is Smooth-L1 between
 the ensemble mean and the target, plus each head's Smooth-L1 under its own
 Poisson bootstrap weights, which keeps the heads diverse so that their spread
