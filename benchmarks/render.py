@@ -198,6 +198,8 @@ def snapshot_cost(rec: dict[str, Any], heading: str = "###") -> list[str]:
             ("mj_getState us", "mj_get_us", ".2f"), ("mj_setState us", "mj_set_us", ".2f")]
     if "warm_pct_of_step" in t["rows"][0]:
         cols.insert(7, ("% back to back", "warm_pct_of_step", ".1f"))
+    if any("adapter_pct_of_step" in r for r in t["rows"]):
+        cols.insert(7, ("% via get_state", "adapter_pct_of_step", ".1f"))
     return [f"{heading} Snapshot + restore per simulator", "", *provenance(rec, t),
             *md_table(cols, t["rows"]), ""]
 
@@ -473,7 +475,10 @@ def page(recs: dict[str, dict[str, Any]]) -> str:
             "Random actions, timed in the order a search calls them (a snapshot, one step, a "
             "restore of that snapshot); each cost is the median over its calls; **% of step** "
             "is snapshot + restore over one step; **% back to back**: the same with the calls "
-            "timed back to back, caches warm.", ""] + snapshot_cost(recs["snapshot_cost"])[2:]
+            "timed back to back, caches warm; **% via get_state**: the same rounds on a twin env, "
+            "taking turns with the first, through the adapter's own `get_state` / `set_state` "
+            "instead of the one-pass path of adapters with `state_parts`.", "",
+        ] + snapshot_cost(recs["snapshot_cost"])[2:]
     if "scaling" in so["tables"]:
         q = so.get("quick")
         lines += ["## Collection scaling", "",

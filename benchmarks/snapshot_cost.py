@@ -11,6 +11,11 @@ compared between runs. ``warm_*`` (in the record and on stderr): the same calls 
 back, in batches of 20 (median batch), with the caches warm. Also prints the raw ``mj_getState`` / ``mj_setState`` cost
 (``--reps`` x 10 calls, mean); ``--json`` writes the results record
 (``benchmarks/_record.py``).
+
+``adapter_*``: for adapters with ``state_parts`` (the one-pass path of ``snapshot``), the same
+rounds on a second env built the same way, interleaved with the first, through the
+adapter's own ``get_state`` / ``set_state`` (``snapshot(env, adapter=...)`` with the adapter
+less its ``state_parts``): what the one pass saves.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -61,28 +67,40 @@ def _us(fn, reps: int) -> float:
     return 1e6 * (time.perf_counter() - t0) / reps
 
 
-def _timed_rounds(env: gym.Env, rounds: int, seed: int = 0) -> tuple[float, float, float]:
-    """Median ``(step, snapshot, restore)`` microseconds over ``rounds`` interleaved rounds."""
-    env.reset(seed=seed)
-    env.action_space.seed(seed)
-    clock, snapshot, restore, step = time.perf_counter, sva_gym.snapshot, sva_gym.restore, env.step
-    steps, snaps, restores = [], [], []
+class _AdapterPath:
+    """An env's adapter without ``state_parts``: ``snapshot`` then takes its ``get_state`` /
+    ``set_state`` (bound to the adapter itself, so no call layer is added)."""
+
+    def __init__(self, adapter: Any) -> None:
+        self.name = adapter.name
+        self.matches, self.get_state, self.set_state = adapter.matches, adapter.get_state, adapter.set_state
+
+
+def _timed_rounds(envs: list[gym.Env], rounds: int, adapters: list[Any], seed: int = 0) -> list[tuple[float, ...]]:
+    """Median ``(step, snapshot, restore)`` microseconds per env over ``rounds`` rounds, the envs
+    taking turns within each round; env ``k`` is snapshotted with ``adapters[k]`` (None: looked up)."""
+    for env in envs:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    clock, snapshot, restore = time.perf_counter, sva_gym.snapshot, sva_gym.restore
+    times = [([], [], []) for _ in envs]
     for i in range(rounds):
-        action = env.action_space.sample()
-        t0 = clock()
-        snap = snapshot(env)
-        t1 = clock()
-        step(action)
-        t2 = clock()
-        restore(env, snap)
-        t3 = clock()
-        out = step(action)
-        steps.append(t2 - t1)
-        snaps.append(t1 - t0)
-        restores.append(t3 - t2)
-        if out[2] or out[3]:
-            env.reset(seed=seed + 1 + i)
-    return tuple(1e6 * float(np.median(x)) for x in (steps, snaps, restores))
+        for env, adapter, (steps, snaps, restores) in zip(envs, adapters, times, strict=True):
+            action = env.action_space.sample()
+            t0 = clock()
+            snap = snapshot(env, adapter=adapter)
+            t1 = clock()
+            env.step(action)
+            t2 = clock()
+            restore(env, snap, adapter=adapter)
+            t3 = clock()
+            out = env.step(action)
+            steps.append(t2 - t1)
+            snaps.append(t1 - t0)
+            restores.append(t3 - t2)
+            if out[2] or out[3]:
+                env.reset(seed=seed + 1 + i)
+    return [tuple(1e6 * float(np.median(x)) for x in t) for t in times]
 
 
 def _warm(env: gym.Env, batches: int, size: int = 20) -> tuple[float, float]:
@@ -109,8 +127,20 @@ def _warm(env: gym.Env, batches: int, size: int = 20) -> tuple[float, float]:
 
 def measure(family: str, name: str, steps: int, reps: int) -> dict[str, float]:
     env = _make(family, name)
-    _timed_rounds(env, min(steps, 20))  # warm-up: plans, imports, first graph walks
-    step_us, snap_us, restore_us = _timed_rounds(env, steps)
+    depth, adapter = sva_gym.sim.find_adapter(env)
+    envs, adapters = [env], [None]
+    if getattr(adapter, "state_parts", None) is not None:  # the one pass, beside the adapter's own path
+        envs.append(_make(family, name))
+        adapters.append((depth, _AdapterPath(adapter)))
+    _timed_rounds(envs, min(steps, 20), adapters)  # warm-up: plans, imports, first graph walks
+    timed = _timed_rounds(envs, steps, adapters)
+    step_us, snap_us, restore_us = timed[0]
+    extra = {}
+    if len(timed) > 1:
+        a_step, a_snap, a_restore = timed[1]
+        extra = {"adapter_snapshot_us": a_snap, "adapter_restore_us": a_restore,
+                 "adapter_pct_of_step": 100 * (a_snap + a_restore) / a_step}
+        envs[1].close()
     warm_snap_us, warm_restore_us = _warm(env, max(5, steps // 10))
     model, data = _mj(env)
     spec = int(mujoco.mjtState.mjSTATE_INTEGRATION)
@@ -131,6 +161,7 @@ def measure(family: str, name: str, steps: int, reps: int) -> dict[str, float]:
         "warm_pct_of_step": 100 * (warm_snap_us + warm_restore_us) / step_us,
         "mj_get_us": get_us,
         "mj_set_us": set_us,
+        **extra,
     }
 
 
