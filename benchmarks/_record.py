@@ -96,13 +96,17 @@ def _rounded(obj: Any, digits: int = 5) -> Any:
 
 def dumps(obj: Any, indent: str = "") -> str:
     """JSON with one row per line: a list or dict whose compact form fits 200 characters
-    stays inline. Floats are rounded to 5 decimals (the tables show at most 3)."""
+    stays inline, and a list of flat dicts (a table's rows) has one row per line. Floats are
+    rounded to 5 decimals (the tables show at most 3)."""
     if not indent:
         obj = _rounded(obj)
     flat = json.dumps(obj)
     if len(flat) + len(indent) <= 200 or not isinstance(obj, (dict, list)) or not obj:
         return flat
     inner = indent + " "
+    if isinstance(obj, list) and all(isinstance(v, dict) and not any(isinstance(x, (dict, list)) for x in v.values())
+                                     for v in obj):  # table rows of scalars: one row per line, however long
+        return "[\n" + ",\n".join(inner + json.dumps(v) for v in obj) + "\n" + indent + "]"
     if isinstance(obj, dict):
         items = [f"{inner}{json.dumps(k)}: {dumps(v, inner)}" for k, v in obj.items()]
         return "{\n" + ",\n".join(items) + "\n" + indent + "}"
