@@ -377,19 +377,19 @@ class _EnvPlan:
 class _Fused:
     """The one-pass plan of an env whose adapter gives :class:`StateParts`.
 
-    ``stack`` plans the wrappers' and the base env's attributes together and ``parts``
-    takes the rest; ``pinned`` are the objects the parts are bound to. :meth:`take` and
+    ``stack`` plans the wrappers' and the base env's attributes together, ``get`` /
+    ``put_parts`` (the parts') take the rest, and ``pinned`` are the objects they are bound to. :meth:`take` and
     :meth:`put` make every check of the general path (the same layers and attribute
     counts, the same value types, the same simulator objects) in a few C-level calls,
     and decline where one fails, so that the caller plans again.
     """
 
-    __slots__ = ("stack", "parts", "adapter", "depth", "by_lookup", "pinned_get", "pinned",
+    __slots__ = ("stack", "adapter", "depth", "by_lookup", "pinned_get", "pinned",
                  "get", "put_parts", "env_plan", "name")
 
     def __init__(self, stack: StackPlan, parts: StateParts, adapter: SnapshotAdapter, depth: int,
                  env_plan: _EnvPlan, by_lookup: bool) -> None:
-        self.stack, self.parts, self.adapter, self.depth = stack, parts, adapter, depth
+        self.stack, self.adapter, self.depth = stack, adapter, depth
         self.env_plan, self.by_lookup, self.name = env_plan, by_lookup, adapter.name
         self.pinned_get = _all_getter_or_none(parts.pinned)
         self.pinned = self.pinned_get(stack.base) if self.pinned_get is not None else ()
