@@ -8,7 +8,10 @@ Runs (or resumes: finished cells are kept) ``sva bench generalisation`` into ``-
 writes the record: per split, one row per cell (base, SVA, no-MCTS and oracle success and
 return, SVA minus each with its paired 95% interval, the Q-model's ranking accuracy on
 held-back searched states, and what validation kept), and the mean over the success cells.
-A record that holds another split keeps it.
+A record written with the same settings keeps its other split, and the cells of this split
+that ``--out`` does not hold (so a grid can be run in parts, on several machines); one
+written with other settings is refused before anything runs, unless ``--replace`` starts a
+new record in its place.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from sva_gym.suites.generalisation import (  # noqa: E402
     cells,
     run_generalisation,
     summarise,
+    summarise_rows,
 )
 
 
@@ -39,14 +43,28 @@ def main(argv: list[str]) -> None:
     p.add_argument("--policies", help="comma-separated subset of policy kinds")
     p.add_argument("--finished", action="store_true",
                    help="run nothing: record the cells of the split already finished in --out")
+    p.add_argument("--replace", action="store_true",
+                   help="a --json record written with other settings is replaced, not refused")
     args = p.parse_args(argv)
     date = _record.utc_now()
     settings = GenSettings()
+    plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.__dict__.items()}
+    path = Path(args.json) if args.json else None
+    old = json.loads(path.read_text()) if path is not None and path.exists() else {}
+    if old and old.get("settings") != plain:
+        if not args.replace:
+            recorded = old.get("settings", {})
+            diff = "; ".join(f"{k}: {recorded.get(k)!r} there, {plain.get(k)!r} here"
+                             for k in sorted(set(recorded) | set(plain))
+                             if recorded.get(k) != plain.get(k))
+            sys.exit(f"{path} was recorded with other settings ({diff}): pass --replace to "
+                     "start a new record in its place, or write to another --json")
+        old = {}
     tasks = args.tasks.split(",") if args.tasks else None
     policies = args.policies.split(",") if args.policies else None
     if args.finished:
-        done = [json.loads(path.read_text()) for t, k in cells(args.split, tasks, policies)
-                if (path := Path(args.out) / f"{t}__{k}.json").exists()]
+        done = [json.loads(cell.read_text()) for t, k in cells(args.split, tasks, policies)
+                if (cell := Path(args.out) / f"{t}__{k}.json").exists()]
         if not done:
             sys.exit(f"no finished cell of split {args.split!r} in {args.out}")
         summary = summarise(done)
@@ -62,22 +80,25 @@ def main(argv: list[str]) -> None:
                or (unfitted if "sva" in cell.get("unfitted", {}) else None),
                "no_mcts_kept": v.get("no-mcts", {}).get("chosen")}
         rows.append(row)
+    if old.get("tables", {}).get(args.split):
+        ran = {(r["task"], r["policy"]) for r in rows}
+        kept = [r for r in old["tables"][args.split]["cells"] if (r["task"], r["policy"]) not in ran]
+        if kept:
+            print(f"kept from {path}: {len(kept)} recorded cells of split {args.split!r}")
+        rows = sorted(kept + rows, key=lambda r: (r["task"], r["policy"]))
+        summary = {**summary, **summarise_rows(rows)}
     for r in rows:
         print(f"{r['task']:<26} {r['policy']:<13} base {r['base_success']:.2f} sva "
               f"{r['sva_success']:.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}] return "
               f"{r['base_return']:.1f} -> {r['sva_return']:.1f}  kept {r['kept']}")
     print("mean over success cells:", summary["mean"], "below base:", summary["below_base"])
-    if args.json:
-        path = Path(args.json)
-        old = json.loads(path.read_text()) if path.exists() else {}
+    if path is not None:
         tables = dict(old.get("tables", {}))
         tables[args.split] = {"command": _record.command(__file__, argv), "date": date,
                               "commit": _record.record("x", __file__, argv, date, {})["commit"],
                               "cells": rows, "mean": summary["mean"],
                               "below_base": summary["below_base"]}
-        rec = _record.record("generalisation", __file__, argv, date, tables,
-                             settings={k: (list(v) if isinstance(v, tuple) else v)
-                                       for k, v in settings.__dict__.items()})
+        rec = _record.record("generalisation", __file__, argv, date, tables, settings=plain)
         _record.write(path, rec)
         print(f"record -> {path}")
 

@@ -43,7 +43,7 @@ from sva_gym.search.wrapper import SearchWrapper
 from sva_gym.value.qmodel import QModel
 
 __all__ = ["CELLS", "GenSettings", "HELD_OUT", "TUNING", "cells", "run_cell", "run_generalisation",
-           "summarise"]
+           "summarise", "summarise_rows"]
 
 # The split, fixed before any run: Meta-World tasks in sorted order, every fourth one (from
 # the first) for tuning; the Gymnasium MuJoCo balance task for tuning, three others held out.
@@ -337,6 +337,13 @@ def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]
                 row[f"{arm}_rdiff"], row[f"{arm}_rlow"], row[f"{arm}_rhigh"] = (
                     v[f"{ref}_minus_return"], v["return_low"], v["return_high"])
         rows.append(row)
+    return {"cells": rows, **summarise_rows(rows)}
+
+
+def summarise_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """From :func:`summarise`'s rows: ``mean``, SVA minus each arm averaged over the success
+    cells (``info`` and ``survive``; the return-based cells are left out), and ``below_base``,
+    the cells whose interval of SVA minus base lies below zero."""
     info_rows = [r for r in rows if r["rule"] in ("info", "survive")]
     mean = {}
     for arm in ("base", "no-mcts", "paper", "oracle"):
@@ -344,7 +351,7 @@ def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]
         if vals:
             mean[f"sva_minus_{arm}"] = float(np.mean(vals))
     below = [f"{r['task']}/{r['policy']}" for r in rows if "base_high" in r and r["base_high"] < 0]
-    return {"cells": rows, "mean": mean, "below_base": below}
+    return {"mean": mean, "below_base": below}
 
 
 def settings_with(**changes: Any) -> GenSettings:
