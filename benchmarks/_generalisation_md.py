@@ -48,7 +48,8 @@ def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[
     """The split tables of the generalisation record (held-out first)."""
     s = rec["settings"]
     lines = [
-        "`sva bench generalisation` runs the library's defaults, nothing chosen per cell, on "
+        "`sva bench generalisation` runs the library's defaults (the search on a smaller "
+        "budget), nothing chosen per cell, on "
         "(task, policy) cells split once into tuning and held-out cells before any run "
         "(`sva_gym.suites.generalisation`): Meta-World tasks outside the `metaworld` suite with "
         f"the scripted expert plus per-chunk Gaussian noise (sigma {s['expert_sigma']}, "

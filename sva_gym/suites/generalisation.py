@@ -1,7 +1,8 @@
 """The generalisation suite: the library's defaults on tasks and policies they were not tuned on.
 
-Every cell is one (task, policy) pair run with the defaults of ``SearchWrapper``,
-``QModel`` and ``BestOfNPolicy``, nothing chosen per cell. The tasks are split once,
+Every cell is one (task, policy) pair run with the defaults of ``QModel`` and
+``BestOfNPolicy`` and ``SearchWrapper``'s rollout depth on a smaller search budget
+(:class:`GenSettings`), nothing chosen per cell. The tasks are split once,
 before any result was looked at, into tuning tasks (where settings may be decided) and
 held-out tasks (reported only once the settings are fixed):
 
@@ -38,6 +39,7 @@ from sva_gym.errors import DatasetError
 from sva_gym.evaluate.metrics import paired_difference
 from sva_gym.evaluate.results import EvalResults
 from sva_gym.evaluate.runner import BaseArm, BestOfNArm, OracleArm, evaluate_arms
+from sva_gym.search.config import DEFAULTS
 from sva_gym.search.rollouts import collect_rollout_returns
 from sva_gym.search.wrapper import SearchWrapper
 from sva_gym.value.qmodel import QModel
@@ -70,7 +72,10 @@ RETURN_BASED = ("Hopper-v5", "Reacher-v5")  # no success signal: compared by epi
 
 @dataclass(frozen=True)
 class GenSettings:
-    """Everything a cell runs with; the library's defaults wherever a default exists."""
+    """Everything a cell runs with. The Q-model and the act rule are the library's defaults;
+    the search keeps the library's rollout depth but samples 8 candidates and runs 16
+    simulations (``SearchWrapper``'s defaults are 16 and 32), so that a cell takes minutes
+    on two CPU cores."""
 
     search_seeds: tuple[int, ...] = tuple(range(6))
     # BestOfNPolicy.validate picks the margin (or the policy alone) on these, for SVA and no-MCTS
@@ -79,7 +84,7 @@ class GenSettings:
     horizon: int = 300  # env steps per episode (searched and evaluated alike)
     num_candidates: int = 8
     num_simulations: int = 16
-    rollout_depth: int = 4
+    rollout_depth: int = DEFAULTS.rollout_depth
     n: int = 16  # act-time candidates (BestOfNPolicy's default)
     oracle_n: int = 8
     oracle_depth: int = 2
