@@ -86,7 +86,7 @@ def main(argv: list[str]) -> None:
         if kept:
             print(f"kept from {path}: {len(kept)} recorded cells of split {args.split!r}")
         rows = sorted(kept + rows, key=lambda r: (r["task"], r["policy"]))
-        summary = {**summary, **summarise_rows(rows)}
+    summary = summarise_rows(rows)  # the mean and the cells below base of the rows recorded
     for r in rows:
         print(f"{r['task']:<26} {r['policy']:<13} base {r['base_success']:.2f} sva "
               f"{r['sva_success']:.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}] return "
