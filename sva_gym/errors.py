@@ -1,9 +1,11 @@
 """The sva-gym error hierarchy.
 
-Every error sva-gym raises on purpose derives from :class:`SvaError`, and each
-also derives from the built-in type a caller would expect (``TypeError`` for a
-wrong kind of object, ``ValueError`` for a wrong value), so ``except ValueError``
-keeps working for code that does not know about sva-gym.
+The errors that name an sva-gym failure (a snapshot, a restore, a policy, an env, a
+dataset, a missing dependency) derive from :class:`SvaError`, and each also derives from
+the built-in type a caller would expect (``TypeError`` for a wrong kind of object,
+``ValueError`` for a wrong value), so ``except ValueError`` keeps working for code that
+does not know about sva-gym. An invalid argument (an unknown setting, a number out of
+range) raises a plain ``ValueError`` or ``TypeError``.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ __all__ = [
 
 
 class SvaError(Exception):
-    """Base class of every error raised by sva-gym."""
+    """Base class of sva-gym's own errors (those below); invalid arguments raise plain
+    ``ValueError`` / ``TypeError``."""
 
 
 class DependencyNotInstalled(SvaError, ImportError):

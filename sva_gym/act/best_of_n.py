@@ -163,7 +163,7 @@ class BestOfNPolicy:
             the score); see the module docstring.
         margin: the safe rule's margin in units of the combined spread; ``None`` takes the
             one the Q-model's held-back check chose (``q_model.selection_check.margin``), or
-            1.0 for a scorer without a check.
+            1.0 for a scorer without a check or whose check did not pass.
         fallback: with ``selection="safe"``, play the policy's own sample when the Q-model's
             check did not show it picking better than that sample (a
             :class:`~sva_gym.errors.SelectionWarning` says so once, here). ``False`` uses

@@ -7,7 +7,8 @@ action followed by an ensemble of ``num_heads`` value heads, each
 normalised by the training set's mean and std; the loss is Smooth-L1 between
 the ensemble mean and the target, plus each head's Smooth-L1 under its own
 Poisson bootstrap weights, which keeps the heads diverse so that their spread
-means something. With ``members=M`` there are M such networks, each with its own
+means something, plus (``rank_loss_weight``, 1.0 by default) a Bradley-Terry
+loss on pairs of candidates of one state. With ``members=M`` there are M such networks, each with its own
 backbone, initialisation, bootstrap weights and batch order (seed ``seed + m``),
 and the ensemble is all their ``M * num_heads`` heads: a deep ensemble, whose
 mean varies less from one training run to the next than one network's does.
