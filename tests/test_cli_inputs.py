@@ -6,7 +6,8 @@ import json
 import pytest
 from conftest import CARTPOLE_ARGS, TINY_ARGS, files
 
-from sva_gym.cli.main import float_list, int_list, json_object, main, parse_seeds
+from sva_gym.cli.main import discount, float_list, int_list, json_object, main, parse_seeds
+from sva_gym.search.config import SearchConfig
 
 FACTORIES = '''
 def not_env():
@@ -125,7 +126,7 @@ def test_model_and_env_action_counts_must_match(tmp_path, capsys):
     (["--env-kwargs", "[1, 2]"], "argument --env-kwargs: expected a JSON object"),
     (["--lambda-u", "nan"], "argument --lambda-u: expected a finite number"),
     (["--lambda-p", "-1"], "argument --lambda-p: must be >= 0"),
-    (["--gamma", "5"], "argument --gamma: a discount must be in (0, 1]"),
+    (["--gamma", "5"], "argument --gamma: a discount must be in [0, 1]"),
     (["--c-puct", "-1"], "argument --c-puct: must be >= 0"),
     (["--oracle-depth", "-1"], "argument --oracle-depth: must be >= 0"),
     (["--rollout-depth", "-1"], "argument --rollout-depth: must be >= 0"),
@@ -157,6 +158,12 @@ def test_grids_lists_and_counts(tmp_path, capsys):
 def test_argument_types():
     assert float_list("0, 0.5") == (0.0, 0.5) and int_list("1,8") == (1, 8)
     assert json_object('{"a": 1}') == {"a": 1}
+    # the parser takes the discounts SearchConfig takes, both ends included
+    assert discount("0") == 0.0 and discount("1") == 1.0
+    assert SearchConfig(gamma=discount("0")).gamma == 0.0
+    for bad in ("-0.1", "1.5"):
+        with pytest.raises(argparse.ArgumentTypeError, match=r"a discount must be in \[0, 1\]"):
+            discount(bad)
     for bad, message in (("5:2", r"no seeds in '5:2' \(a range lo:hi needs lo < hi\)"),
                          ("-3:-1", "seeds must be >= 0, got '-3:-1'"),
                          ("1,1", r"seeds \[1\] are given twice in '1,1'; give each once"),

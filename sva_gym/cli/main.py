@@ -117,12 +117,12 @@ def positive_float(text: str) -> float:
 
 
 def discount(text: str) -> float:
-    """An argparse type: a discount factor in (0, 1].
+    """An argparse type: a discount factor in [0, 1] (``SearchConfig``'s range).
 
     >>> discount("0.99")
     0.99
     """
-    return _finite_where(text, lambda v: 0 < v <= 1, "a discount must be in (0, 1]")
+    return _finite_where(text, lambda v: 0 <= v <= 1, "a discount must be in [0, 1]")
 
 
 def _items(text: str, item: Any, example: str) -> tuple:
@@ -562,7 +562,7 @@ def _search_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prior", choices=SearchConfig.CHOICES["prior"], default=D.prior,
                    help="the search's prior: the policy's log_prob if it has one ('auto'), "
                    "candidate frequency, or uniform (for a policy sure of the wrong action)")
-    p.add_argument("--gamma", type=discount, default=D.gamma, help=f"discount, in (0, 1] (default {D.gamma})")
+    p.add_argument("--gamma", type=discount, default=D.gamma, help=f"discount, in [0, 1] (default {D.gamma})")
     p.add_argument("--c-puct", type=non_negative_float, default=D.c_puct,
                    help=f"PUCT exploration weight (default {D.c_puct})")
     p.add_argument("--normalize-q", action=argparse.BooleanOptionalAction, default=D.normalize_q,

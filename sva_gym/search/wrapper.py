@@ -258,7 +258,8 @@ class SearchWrapper(gym.Wrapper):
         return cls(env, policy, **config.search_fields(), **kwargs)
 
     # -- gymnasium API ------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self.episode += 1
         self._seed, self._obs, self._steps, self._done = seed, obs, 0, False
@@ -268,7 +269,7 @@ class SearchWrapper(gym.Wrapper):
         self._reset_instruction = instr if isinstance(instr, str) else None
         return obs, info
 
-    def step(self, action: Any):
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """Execute ``action`` (one action or a chunk, step by step) in the real env.
 
         Returns the usual ``(obs, reward, terminated, truncated, info)`` with the
@@ -416,7 +417,7 @@ class SearchWrapper(gym.Wrapper):
         self.stats.search_seconds += time.perf_counter() - run.t_start
         return result
 
-    def policy_step(self):
+    def policy_step(self) -> tuple[np.ndarray, tuple[Any, float, bool, bool, dict[str, Any]]]:
         """Execute one sample of the frozen policy, without a search; returns
         ``(candidate, step output)`` like :meth:`search_step`."""
         if self._obs is None:
@@ -424,7 +425,7 @@ class SearchWrapper(gym.Wrapper):
         cand = np.asarray(self.policy.sample(self._obs, 1))[0]
         return cand, self.step(cand)
 
-    def search_step(self):
+    def search_step(self) -> tuple[SearchResult, tuple[Any, float, bool, bool, dict[str, Any]]]:
         """``search()`` then ``step(result.action)``; returns ``(result, step_output)``."""
         result = self.search()
         return result, self.step(result.action)

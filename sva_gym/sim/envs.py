@@ -28,12 +28,13 @@ class BanditEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.done = False
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self.done = False
         return np.zeros(1, np.float32), {}
 
-    def step(self, action: Any):
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.done:
             raise RuntimeError("BanditEnv.step after the episode ended")
         self.done = True
@@ -65,12 +66,13 @@ class CorridorEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         return np.array([self.pos / self.length], np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self.pos, self.t = 0, 0
         return self._obs(), {}
 
-    def step(self, action: Any):
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         self.pos = max(0, self.pos + (1 if int(action) == 1 else -1))
         self.t += 1
         terminated = self.pos >= self.length
