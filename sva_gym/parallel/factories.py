@@ -11,9 +11,12 @@ import importlib
 import importlib.util
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 __all__ = ["load_object", "make_env", "make_policy"]
 
@@ -64,7 +67,7 @@ def _is_factory_spec(spec: str) -> bool:
     return ":" in spec and (where.endswith(".py") or "." in where)
 
 
-def make_env(spec: str, kwargs: dict[str, Any] | None = None):
+def make_env(spec: str, kwargs: dict[str, Any] | None = None) -> gym.Env:
     """A Gymnasium id or a factory spec -> a new env.
 
     Raises :class:`~sva_gym.errors.EnvError` naming ``spec`` when the id is unknown, the

@@ -7,12 +7,15 @@ import math
 import numbers
 import os
 from pathlib import Path
-from typing import Any, ClassVar, Self
+from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 
 from sva_gym.data.dataset import DatasetInfo
 from sva_gym.errors import DatasetError, import_torch
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "Scorer",
@@ -95,7 +98,7 @@ class torch_threads:
         import_torch().set_num_threads(self.prev)
 
 
-def pairwise_loss(winner_scores: Any, loser_scores: Any):
+def pairwise_loss(winner_scores: torch.Tensor, loser_scores: torch.Tensor) -> torch.Tensor:
     """Bradley-Terry loss ``mean(softplus(-(s_w - s_l)))`` (torch tensors in, scalar out)."""
     torch = import_torch()
     return torch.nn.functional.softplus(-(winner_scores - loser_scores)).mean()

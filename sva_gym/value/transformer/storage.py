@@ -112,8 +112,8 @@ class TransformerStorage:
                                 progress=progress)  # fmt: skip
 
     @classmethod
-    def from_payload(cls, payload: dict, path: Path, *, model_path=None, vision_path=None,
-                      progress: bool = True) -> Self:  # fmt: skip
+    def from_payload(cls, payload: dict, path: Path, *, model_path: str | os.PathLike | None = None,
+                     vision_path: str | os.PathLike | None = None, progress: bool = True) -> Self:
         """The model held by a file's ``payload``, on its backbone (see :meth:`load`)."""
         cls._check_version(payload, path)
         recorded = payload["backbone"]

@@ -22,12 +22,15 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sva_gym.errors import import_torch
 from sva_gym.value.transformer.backbone import import_transformers
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["CLIP_MEAN", "CLIP_STD", "VisionTower", "check_vision_path", "image_normalisation"]
 
@@ -100,7 +103,7 @@ class VisionTower:
         self.std = torch.tensor(std, dtype=torch.float32, device=device).view(1, -1, 1, 1)
         self.calls = 0
 
-    def preprocess(self, images: np.ndarray):
+    def preprocess(self, images: np.ndarray) -> torch.Tensor:
         """Float ``[B, C, S, S]`` pixel values of uint8 ``[B, H, W, C]`` images (steps 1-3)."""
         torch = import_torch()
         x = torch.from_numpy(np.ascontiguousarray(images)).to(self.device)
@@ -120,7 +123,7 @@ class VisionTower:
                                                 align_corners=False, antialias=True)  # fmt: skip
         return (x - self.mean) / self.std
 
-    def features(self, images: np.ndarray):
+    def features(self, images: np.ndarray) -> torch.Tensor:
         """``[B, F]`` float32 features of uint8 ``[B, H, W, C]`` images, one tower call (step 4)."""
         torch = import_torch()
         with torch.no_grad():
