@@ -223,3 +223,28 @@ def test_a_connection_to_a_stopped_server_is_closed_when_the_next_one_is_made():
         second.address.policy(CARTPOLE_POLICY, "CartPole-v1")
         assert old.closed and first.address.path not in ps._CONNECTIONS
         assert second.address.path in ps._CONNECTIONS
+
+
+def test_the_server_is_reachable_once_started_even_while_its_socket_file_comes_before_listen(
+        monkeypatch):
+    """A server whose socket file exists before it listens (bind, then listen: a client
+    connecting between them is refused) is not returned until it listens."""
+    import os
+    import socket
+    import time
+
+    from sva_gym.parallel import policy_server
+
+    serve = policy_server._serve
+
+    def slow_listen(address, authkey, ready):
+        early = socket.socket(socket.AF_UNIX)
+        early.bind(address)  # the file is there, nothing listens
+        time.sleep(0.5)
+        early.close()
+        os.unlink(address)
+        serve(address, authkey, ready)
+
+    monkeypatch.setattr(policy_server, "_serve", slow_listen)
+    with PolicyServer(mp_context="fork") as srv:  # fork: the child runs the patched target
+        assert srv.stats() == {"calls": 0, "requests": 0, "items": 0}

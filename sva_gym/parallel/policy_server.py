@@ -166,8 +166,11 @@ def _reply(conn: Any, compute: Any) -> None:
                                             f"{type(exc).__name__}: {exc}"), ""))
 
 
-def _serve(address: str, authkey: bytes) -> None:
-    """The server process: accept workers, answer their requests, stop when the driver is gone."""
+def _serve(address: str, authkey: bytes, ready: Any = None) -> None:
+    """The server process: accept workers, answer their requests, stop when the driver is gone.
+
+    ``ready`` (an event) is set once the socket listens: its file exists from ``bind``, a
+    moment before ``listen``, and a client connecting in between is refused."""
     import multiprocessing as mp
     import signal
     from multiprocessing.connection import Listener, wait
@@ -175,6 +178,8 @@ def _serve(address: str, authkey: bytes) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle
     parent = mp.parent_process()
     listener = Listener(address, family="AF_UNIX", authkey=authkey)
+    if ready is not None:
+        ready.set()
     conns: list[Any] = []
     lock = threading.Lock()
 
@@ -225,18 +230,19 @@ class PolicyServer:
 
         self._dir = tempfile.mkdtemp(prefix="sva-policy-")  # short: a Unix socket path is limited
         self.address = ServerAddress(os.path.join(self._dir, "socket"), os.urandom(16))
-        self._process = mp.get_context(mp_context).Process(
-            target=_serve, args=(self.address.path, self.address.authkey), daemon=True,
+        ctx = mp.get_context(mp_context)
+        ready = ctx.Event()
+        self._process = ctx.Process(
+            target=_serve, args=(self.address.path, self.address.authkey, ready), daemon=True,
             name="sva-policy-server")
         self._process.start()
         t0 = time.monotonic()
-        while not os.path.exists(self.address.path):
+        while not ready.wait(0.01):  # the socket listens (its file alone is not enough)
             if not self._process.is_alive():
                 raise RuntimeError(f"the policy server exited at start (exit code {self._process.exitcode})")
             if time.monotonic() - t0 > 120:
                 self.close()
                 raise RuntimeError("the policy server did not start within 120 s")
-            time.sleep(0.01)
 
     def stats(self) -> dict[str, int]:
         """``calls``: the policy's ``sample_batch`` calls so far; ``requests`` and ``items``:
