@@ -76,6 +76,10 @@ def test_a_tiny_cell_runs_end_to_end_and_resumes(tmp_path):
                                                  "oracle_success"} <= set(row)
     cell = json.loads((tmp_path / "button-press-v3__noisy-expert.json").read_text())
     assert len(cell["episodes"]) == 3 * 2 and cell["samples"] > 0
+    # the phases are timed apart, and add up to the cell's time (each is rounded to 0.1 s)
+    phases = ("policy", "search", "fit", "no_mcts_search", "validation", "evaluation")
+    assert set(cell["seconds"]) == {*phases, "total"} and cell["seconds"]["no_mcts_search"] == 0.0
+    assert abs(sum(cell["seconds"][k] for k in phases) - cell["seconds"]["total"]) < 0.5
     # base and sva play the same seeds; a rerun keeps the finished cell as it is
     before = (tmp_path / "button-press-v3__noisy-expert.json").read_text()
     gen.run_generalisation("tuning", tmp_path, settings=s, tasks=["button-press-v3"],

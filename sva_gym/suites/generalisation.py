@@ -170,6 +170,7 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
     t0 = time.perf_counter()
     cache = Path(cache_dir)
     policy = _policy(task, kind, s, cache)
+    t_policy = time.perf_counter() - t0  # trained here, or loaded from the cache
     success = "survive" if task in SURVIVAL else "info"
     per_step = 1 if kind in ("bc-gaussian", "ppo") else s.chunk
     decisions = s.horizon // per_step
@@ -194,33 +195,44 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
             return BaseArm(policy, name=name), None
         return BestOfNArm(policy, qm, n=s.n, name=name), qm
 
+    clock = {"policy": t_policy, "search": t_search - t_policy, "fit": 0.0, "no_mcts_search": 0.0, "validation": 0.0}
+
+    def timed(phase: str, fn: Any, *args: Any) -> Any:
+        t = time.perf_counter()
+        out = fn(*args)
+        clock[phase] += time.perf_counter() - t
+        return out
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        sva_arm, q = fitted_arm(ds, "sva")
+        sva_arm, q = timed("fit", fitted_arm, ds, "sva")
     arms: list[Any] = [BaseArm(policy), sva_arm]
     check_nm = None
     if "no-mcts" in s.arms:
+        t = time.perf_counter()
         ds_mc, _ = collect_rollout_returns(
             lambda: _make_env(task, s.horizon), policy, s.search_seeds,
             num_candidates=s.num_candidates, rollouts_per_decision=s.num_simulations,
             rollout_depth=s.rollout_depth, max_decisions=decisions, step_budget=search_steps)
+        clock["no_mcts_search"] += time.perf_counter() - t
         with warnings.catch_warnings(record=True):
             warnings.simplefilter("always")
-            nm_arm, q_mc = fitted_arm(ds_mc, "no-mcts")
+            nm_arm, q_mc = timed("fit", fitted_arm, ds_mc, "no-mcts")
         check_nm = None if q_mc is None else q_mc.selection_check
         arms.append(nm_arm)
     if "paper" in s.arms:
-        arms.append(_paper_arm(policy, ds, s, unfitted))
+        arms.append(timed("fit", _paper_arm, policy, ds, s, unfitted))
     if "oracle" in s.arms:
         arms.append(OracleArm(policy, n=s.oracle_n, depth=s.oracle_depth))
     validation = {}
     if s.val_seeds:
         for arm in arms[1:]:
             if isinstance(arm, BestOfNArm):
-                v = arm.best.validate(_make_env(task, s.horizon), s.val_seeds, success=success,
-                                      max_decisions=decisions)
+                v = timed("validation", lambda a=arm: a.best.validate(
+                    _make_env(task, s.horizon), s.val_seeds, success=success,
+                    max_decisions=decisions))
                 validation[arm.name] = asdict(v)
-    t_fit = time.perf_counter() - t0 - t_search
+    t = time.perf_counter()
     res = evaluate_arms(lambda: _make_env(task, s.horizon), policy, arms, s.eval_seeds,
                         success=success, task=task, max_decisions=decisions)
     return {
@@ -233,7 +245,9 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
         "falls_back": q is None or bool(sva_arm.best.falls_back), "validation": validation,
         "warnings": sorted({str(w.message)[:160] for w in caught}),
         "arms": _arm_table(res),
-        "seconds": {"search": round(t_search, 1), "fit": round(t_fit, 1),
+        # fit: the Q-models of every arm; no_mcts_search: the ablation's rollouts
+        "seconds": {**{k: round(v, 1) for k, v in clock.items()},
+                    "evaluation": round(time.perf_counter() - t, 1),
                     "total": round(time.perf_counter() - t0, 1)},
         "episodes": json.loads(res.to_json())["episodes"],
     }
