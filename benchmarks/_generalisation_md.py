@@ -76,12 +76,14 @@ def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[
         if not t:
             continue
         m = t["mean"]
-        mean = ", ".join(f"{k.replace('_', ' ')} {v:+.3f}" for k, v in m.items()) or "-"
+        # + 0.0: a mean that rounds to zero reads +0.000, not -0.000
+        mean = ", ".join(f"{k.replace('_', ' ')} {round(v, 3) + 0.0:+.3f}" for k, v in m.items()) or "-"
+        n_success = sum(r["rule"] in ("info", "survive") for r in t["cells"])
         below = ", ".join(t["below_base"]) or "none"
         lines += [f"{heading} {split} cells ({len(t['cells'])})", "",
                   *provenance(rec, t),
                   *md_table(_columns(t["cells"]), _rows(t["cells"])), "",
-                  f"Mean over the success cells: {mean}. Cells whose interval lies below base: "
+                  f"Mean over the {n_success} success cells: {mean}. Cells whose interval lies below base: "
                   f"{below}.", *_no_paper(t["cells"]), ""]
     return lines
 
