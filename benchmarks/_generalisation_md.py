@@ -70,7 +70,10 @@ def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[
         "rerun); the command under each table wrote the record from them. **paper**: the SVA "
         "paper's Q-model recipe and act rule (`sva_gym.paper_preset`, "
         f"{s.get('paper_benchmark', 'simpler')}'s lambdas) fitted on the same searched samples, "
-        "without validation.", ""]
+        "without validation. **oracle**: the best of "
+        f"{s.get('oracle_n', 8)} candidates by a {s.get('oracle_depth', 2)}-decision simulator "
+        "look-ahead (`OracleArm`); so short a look-ahead is no upper bound, and on a policy "
+        "that already succeeds its greedy pick can do worse than the policy's own sample.", ""]
     for split in ("held-out", "tuning"):
         t = rec["tables"].get(split)
         if not t:

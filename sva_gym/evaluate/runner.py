@@ -18,7 +18,7 @@ Arms:
   (:class:`~sva_gym.value.preference.PreferenceScorer`) are all this arm.
 * :class:`VoteArm`: no Q-model; the mode of the N candidates (discrete) or their
   medoid (continuous, the candidate with the least summed L2 distance).
-* :class:`OracleArm`: an upper bound with a simulator at deployment: each
+* :class:`OracleArm`: a reference that uses a simulator at deployment: each
   candidate is executed and rolled out from a snapshot, the best return wins.
 
 >>> import sva_gym
@@ -239,12 +239,15 @@ class VoteArm(_Timed):
 
 
 class OracleArm(_Timed):
-    """Upper bound: best-of-N chosen by real simulator look-ahead (snapshot/restore).
+    """Best-of-N chosen by real simulator look-ahead (snapshot/restore).
 
     Each of the N candidates is executed from a snapshot of the current state
     and followed by ``depth`` policy decisions; the candidate with the best
     discounted return wins (a rollout that reached success counts above any
-    that did not). The env is restored before the choice is returned.
+    that did not). The env is restored before the choice is returned. With a
+    look-ahead long enough to see the task through, this bounds what any
+    verifier of the same N candidates can pick; a short one is greedy and can
+    do worse than the policy's own sample.
     """
 
     def __init__(self, policy: Any, *, n: int = 16, depth: int = 10, gamma: float = 0.99,
