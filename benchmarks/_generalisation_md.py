@@ -25,9 +25,11 @@ def _rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for r in cells:
         rule = r["rule"]
         if rule == "return":
-            d = f"{r['base_rdiff']:+.1f} [{r['base_rlow']:+.1f}, {r['base_rhigh']:+.1f}]"
+            diff = r["sva_return"] - r["base_return"]
+            d = f"{diff:+.1f} [{r['base_rlow']:+.1f}, {r['base_rhigh']:+.1f}]"
         else:
-            d = f"{r['base_diff']:+.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}]"
+            diff = r["sva_success"] - r["base_success"]
+            d = f"{diff:+.2f} [{r['base_low']:+.2f}, {r['base_high']:+.2f}]"
         out.append({"task": r["task"].removesuffix("-v3"), "policy": r["policy"],
                     "base": _rate(r, "base", rule), "sva": _rate(r, "sva", rule), "d": d,
                     "nm": _rate(r, "no-mcts", rule), "pp": _rate(r, "paper", rule),

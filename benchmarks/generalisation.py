@@ -5,8 +5,8 @@
 
 Runs (or resumes: finished cells are kept) ``sva bench generalisation`` into ``--out``
 (``--finished``: runs nothing and records the cells already there), then
-writes the record: per split, one row per cell (base, SVA, no-MCTS and oracle success and
-return, SVA minus each with its paired 95% interval, the Q-model's ranking accuracy on
+writes the record: per split, one row per cell (base, SVA, no-MCTS, paper and oracle success
+and return, the paired 95% interval of SVA minus each, the Q-model's ranking accuracy on
 held-back searched states, and what validation kept), and the mean over the success cells.
 A record written with the same settings keeps its other split, and the cells of this split
 that ``--out`` does not hold (so a grid can be run in parts, on several machines); one
@@ -86,6 +86,9 @@ def main(argv: list[str]) -> None:
         if kept:
             print(f"kept from {path}: {len(kept)} recorded cells of split {args.split!r}")
         rows = sorted(kept + rows, key=lambda r: (r["task"], r["policy"]))
+    # SVA minus an arm is the difference of their rates and returns (the same episodes): the
+    # record keeps the rates and the intervals, not the differences
+    rows = [{k: v for k, v in r.items() if not k.endswith(("_diff", "_rdiff"))} for r in rows]
     summary = summarise_rows(rows)  # the mean and the cells below base of the rows recorded
     for r in rows:
         print(f"{r['task']:<26} {r['policy']:<13} base {r['base_success']:.2f} sva "

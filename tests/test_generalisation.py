@@ -63,6 +63,17 @@ def test_summary_means_success_cells_only_and_names_cells_below_base():
     assert s["cells"][2]["base_rdiff"] == 2.0
 
 
+def test_summary_of_rows_takes_the_differences_from_the_rates():
+    rows = [{"task": "a", "policy": "p", "rule": "info", "base_success": 0.5, "sva_success": 0.75,
+             "oracle_success": 1.0, "base_high": 0.5},
+            {"task": "b", "policy": "p", "rule": "survive", "base_success": 1.0, "sva_success": 0.5,
+             "oracle_success": 1.0, "base_high": -0.25},
+            {"task": "c", "policy": "p", "rule": "return", "base_success": 0.0, "sva_success": 1.0}]
+    s = gen.summarise_rows(rows)
+    assert s["mean"] == {"sva_minus_base": -0.125, "sva_minus_oracle": -0.375}
+    assert s["below_base"] == ["b/p"]
+
+
 @pytest.mark.sim
 @pytest.mark.slow
 def test_a_tiny_cell_runs_end_to_end_and_resumes(tmp_path):

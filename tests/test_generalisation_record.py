@@ -45,6 +45,8 @@ def test_runs_with_the_same_settings_add_cells_and_replace_the_ones_they_rerun(b
         ("coffee-button-v3", 0.75), ("dial-turn-v3", 0.5)]
     assert table["mean"]["sva_minus_base"] == pytest.approx((0.25 + 0.5) / 2)
     assert table["cells"][0]["kept"] == "margin=1"
+    # the record keeps rates and intervals; the differences follow from the rates
+    assert not [k for r in table["cells"] for k in r if k.endswith(("_diff", "_rdiff"))]
     _cell(tmp_path / "c", "coffee-button-v3", 0.5, 0.25)  # a rerun of a recorded cell replaces it
     _run(bench, tmp_path / "c", rec)
     table = json.loads(rec.read_text())["tables"]["held-out"]

@@ -362,11 +362,13 @@ def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]
 def summarise_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """From :func:`summarise`'s rows: ``mean``, SVA minus each arm averaged over the success
     cells (``info`` and ``survive``; the return-based cells are left out), and ``below_base``,
-    the cells whose interval of SVA minus base lies below zero."""
+    the cells whose interval of SVA minus base lies below zero. The differences are taken
+    from the rows' success rates (the arms play the same episodes), so rows need not carry
+    ``{arm}_diff``."""
     info_rows = [r for r in rows if r["rule"] in ("info", "survive")]
     mean = {}
     for arm in ("base", "no-mcts", "paper", "oracle"):
-        vals = [r[f"{arm}_diff"] for r in info_rows if f"{arm}_diff" in r]
+        vals = [r["sva_success"] - r[f"{arm}_success"] for r in info_rows if f"{arm}_success" in r]
         if vals:
             mean[f"sva_minus_{arm}"] = float(np.mean(vals))
     below = [f"{r['task']}/{r['policy']}" for r in rows if "base_high" in r and r["base_high"] < 0]
