@@ -73,7 +73,7 @@ def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[
         "paper's Q-model recipe and act rule (`sva_gym.paper_preset`, "
         f"{s.get('paper_benchmark', 'simpler')}'s lambdas) fitted on the same searched samples, "
         "without validation. **oracle**: the best of "
-        f"{s.get('oracle_n', 8)} candidates by a {s.get('oracle_depth', 2)}-decision simulator "
+        f"{s['oracle_n']} candidates by a {s['oracle_depth']}-decision simulator "
         "look-ahead (`OracleArm`); so short a look-ahead is no upper bound, and on a policy "
         "that already succeeds its greedy pick can do worse than the policy's own sample.", ""]
     for split in ("held-out", "tuning"):
