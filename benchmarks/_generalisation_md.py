@@ -10,6 +10,7 @@ COLUMNS = [("task", "task", ""), ("policy", "policy", ""), ("base", "base", "r")
            ("sva", "sva", "r"), ("sva minus base, 95% CI", "d", "r"), ("no-mcts", "nm", "r"),
            ("paper", "pp", "r"), ("oracle", "or", "r"), ("ranking", "acc", "r"),
            ("validation kept", "kept", "")]
+DEMOS = ("demos", "demos", "r")  # the ladder record's: the demonstrations a BC policy was cloned from
 
 
 def _rate(row: dict[str, Any], arm: str, rule: str) -> str:
@@ -35,15 +36,33 @@ def _rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     "nm": _rate(r, "no-mcts", rule), "pp": _rate(r, "paper", rule),
                     "or": _rate(r, "oracle", rule),
                     "acc": "-" if r["ranking_accuracy"] is None else f"{r['ranking_accuracy']:.2f}",
-                    "kept": r.get("kept") or "-"})
+                    "kept": r.get("kept") or "-", "demos": r.get("bc_episodes", "-")})
     return out
 
 
 def _columns(cells: list[dict[str, Any]]) -> list[tuple[str, str, str]]:
-    """The table's columns: the paper arm's only where some cell ran it."""
-    if any("paper_success" in r for r in cells):
-        return COLUMNS
-    return [c for c in COLUMNS if c[1] != "pp"]
+    """The table's columns: the paper arm's only where some cell ran it, the demonstrations
+    after the policy where the cells' BC policies were calibrated."""
+    cols = COLUMNS if any("paper_success" in r for r in cells) else [c for c in COLUMNS if c[1] != "pp"]
+    if any("bc_episodes" in r for r in cells):
+        cols = [*cols[:2], DEMOS, *cols[2:]]
+    return cols
+
+
+def ladder_section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[str]:
+    """The tables of the ``generalisation_bc_ladder`` record: the same cells with BC policies
+    cloned from a calibrated number of demonstrations."""
+    s = rec["settings"]
+    rungs = ", ".join(map(str, s["bc_ladder"]))
+    intro = [
+        "The same suite and settings, with each behaviour-cloned policy cloned from fewer "
+        f"demonstrations: the first number of clean scripted episodes in ({rungs}) whose policy "
+        f"alone reaches a success rate of {s['bc_min_success']} on the {len(s['val_seeds'])} "
+        "validation seeds (`GenSettings.bc_ladder`, `sva bench generalisation --bc-ladder`), so "
+        "that the policy succeeds only some of the time, SVA's regime; the rule plays the base "
+        "policy only, never an SVA arm. **demos**: the number it chose; the record's rows also "
+        "give the validation success of each number tried (`bc_ladder`).", ""]
+    return intro + _split_tables(rec, provenance, heading)
 
 
 def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[str]:
@@ -76,6 +95,11 @@ def section(rec: dict[str, Any], provenance: Any, heading: str = "###") -> list[
         f"{s['oracle_n']} candidates by a {s['oracle_depth']}-decision simulator "
         "look-ahead (`OracleArm`); so short a look-ahead is no upper bound, and on a policy "
         "that already succeeds its greedy pick can do worse than the policy's own sample.", ""]
+    return lines + _split_tables(rec, provenance, heading)
+
+
+def _split_tables(rec: dict[str, Any], provenance: Any, heading: str) -> list[str]:
+    lines: list[str] = []
     for split in ("held-out", "tuning"):
         t = rec["tables"].get(split)
         if not t:

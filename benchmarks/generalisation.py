@@ -2,6 +2,9 @@
 
     python benchmarks/generalisation.py --split held-out --jobs 2 --out runs/gen-held-out \
         --json benchmarks/results/generalisation.json [--policies noisy-expert,ppo] [--tasks ...]
+    python benchmarks/generalisation.py --split held-out --jobs 2 --out runs/gen-bc-ladder \
+        --policies bc-diffusion --bc-ladder 1,2,3,5,10 \
+        --json benchmarks/results/generalisation_bc_ladder.json
 
 Runs (or resumes: finished cells are kept) ``sva bench generalisation`` into ``--out``
 (``--finished``: runs nothing and records the cells already there), then
@@ -11,7 +14,9 @@ held-back searched states, and what validation kept), and the mean over the succ
 A record written with the same settings keeps its other split, and the cells of this split
 that ``--out`` does not hold (so a grid can be run in parts, on several machines); one
 written with other settings is refused before anything runs, unless ``--replace`` starts a
-new record in its place.
+new record in its place. With ``--bc-ladder`` the BC policies are cloned from the fewest
+demonstrations of the ladder that give the policy alone some success on the validation seeds
+(``GenSettings.bc_ladder``), and the record is another benchmark's (``generalisation_bc_ladder``).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -43,11 +49,17 @@ def main(argv: list[str]) -> None:
     p.add_argument("--policies", help="comma-separated subset of policy kinds")
     p.add_argument("--finished", action="store_true",
                    help="run nothing: record the cells of the split already finished in --out")
+    p.add_argument("--bc-ladder", help="comma-separated numbers of demonstrations: clone each BC "
+                   "policy from the first whose base success on the validation seeds reaches "
+                   "GenSettings.bc_min_success")
     p.add_argument("--replace", action="store_true",
                    help="a --json record written with other settings is replaced, not refused")
     args = p.parse_args(argv)
     date = _record.utc_now()
     settings = GenSettings()
+    if args.bc_ladder:
+        settings = replace(settings, bc_ladder=tuple(int(x) for x in args.bc_ladder.split(",")))
+    name = "generalisation_bc_ladder" if settings.bc_ladder else "generalisation"
     plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.__dict__.items()}
     path = Path(args.json) if args.json else None
     old = json.loads(path.read_text()) if path is not None and path.exists() else {}
@@ -76,6 +88,9 @@ def main(argv: list[str]) -> None:
         cell = json.loads((Path(args.out) / f"{row['task']}__{row['policy']}.json").read_text())
         v = cell.get("validation", {})
         unfitted = "policy (no state with two distinct candidates)"
+        if "bc_demos" in cell:
+            # "episodes: base success on the validation seeds" of each rung tried
+            row["bc_ladder"] = ", ".join(f"{e}: {r:.2f}" for e, r in cell["bc_demos"]["validation_success"].items())
         row = {**row, "kept": v.get("sva", {}).get("chosen")
                or (unfitted if "sva" in cell.get("unfitted", {}) else None),
                "no_mcts_kept": v.get("no-mcts", {}).get("chosen")}
@@ -101,7 +116,7 @@ def main(argv: list[str]) -> None:
                               "commit": _record.record("x", __file__, argv, date, {})["commit"],
                               "cells": rows, "mean": summary["mean"],
                               "below_base": summary["below_base"]}
-        rec = _record.record("generalisation", __file__, argv, date, tables, settings=plain)
+        rec = _record.record(name, __file__, argv, date, tables, settings=plain)
         _record.write(path, rec)
         print(f"record -> {path}")
 

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _generalisation_md import ladder_section  # noqa: E402
 from _generalisation_md import section as generalisation_section  # noqa: E402
 from _record import md_table  # noqa: E402
 
@@ -33,6 +34,7 @@ PACKAGES = {  # the versions each benchmark's provenance line names
     "batched_search": ("numpy", "gymnasium", "mujoco", "metaworld"),
     "image_qmodel": ("numpy", "torch", "mujoco", "metaworld"),
     "generalisation": ("numpy", "torch", "gymnasium", "mujoco", "metaworld", "stable-baselines3"),
+    "generalisation_bc_ladder": ("numpy", "torch", "gymnasium", "mujoco", "metaworld"),
 }
 ARMS = {  # one sentence per arm of the Meta-World tables
     "base": "the frozen policy's single sample at every decision.",
@@ -523,6 +525,9 @@ def page(recs: dict[str, dict[str, Any]]) -> str:
     if "generalisation" in recs:
         lines += ["## Generalisation: tasks and policies never tuned on", "",
                   *generalisation_section(recs["generalisation"], provenance)]
+    if "generalisation_bc_ladder" in recs:
+        lines += ["### BC policies cloned from fewer demonstrations", "",
+                  *ladder_section(recs["generalisation_bc_ladder"], provenance, heading="####")]
     lines += ["## Meta-World suite", "", *metaworld(recs["metaworld"])]
     while lines and lines[-1] == "":
         lines.pop()

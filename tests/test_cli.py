@@ -165,3 +165,27 @@ def test_cli_eval_with_a_trained_q(tmp_path, capsys):
     assert res.arms == ["base", "sva"] and len(res) == 4
     assert main(["eval", *CARTPOLE_ARGS, "--q", q, "--seeds", "5:7", "--arms", "preference"]) == 2
     assert "train their own models" in capsys.readouterr().err
+
+
+def test_bench_bc_ladder_reaches_the_generalisation_settings(monkeypatch, tmp_path, capsys):
+    from sva_gym.cli.main import parse_ladder
+    from sva_gym.suites import generalisation
+
+    assert parse_ladder("1,2,3,5,10") == [1, 2, 3, 5, 10]
+    for bad in ("0,1", "3,2", "2,2", "a", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="increasing numbers of demonstrations"):
+            parse_ladder(bad)
+    seen = {}
+
+    def run(split, out, *, settings, **kw):
+        seen["settings"] = settings
+        return {"cells": [], "mean": {}, "below_base": []}
+
+    monkeypatch.setattr(generalisation, "run_generalisation", run)
+    out = str(tmp_path / "gen")
+    assert main(["bench", "generalisation", "--bc-ladder", "1,2,5", "--out", out]) == 0
+    assert seen["settings"].bc_ladder == (1, 2, 5)
+    assert main(["bench", "generalisation", "--out", out]) == 0
+    assert seen["settings"].bc_ladder == ()
+    assert main(["bench", "metaworld", "--bc-ladder", "1,2", "--out", str(tmp_path / "mw")]) == 2
+    assert "--bc-ladder is for the generalisation suite" in capsys.readouterr().err

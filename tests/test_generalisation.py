@@ -136,3 +136,96 @@ def test_the_paper_arm_fits_the_papers_qmodel_and_plays_its_act_rule(monkeypatch
         "score", preset.act.lambda_u, preset.act.lambda_p, preset.act.frequency, s.n)
     assert best.q_model.config == sva_gym.QModel(**asdict(preset.qmodel)).config
     assert "paper" in gen.ARMS and "paper" in gen.GenSettings().arms
+
+
+class _Played:
+    """A stand-in for evaluate_arms' results: the success rate the fake ladder gives a rung."""
+
+    def __init__(self, rate):
+        self.rate = rate
+
+    def success_rate(self, arm):
+        assert arm == "base"
+        return self.rate
+
+
+def _fake_ladder(monkeypatch, rates):
+    """``_policy`` returns a policy that knows the number of episodes it was cloned from, and
+    playing it alone gives ``rates[episodes]``; records what was played on which seeds."""
+    played = []
+
+    class Cloned:
+        def __init__(self, episodes):
+            self.episodes = episodes
+
+        def sample(self, obs, n):
+            return np.zeros((n, 4))
+
+    monkeypatch.setattr(gen, "_policy", lambda task, kind, s, cache: Cloned(s.bc_episodes))
+    monkeypatch.setattr(gen, "_make_env", lambda task, horizon: None)
+
+    def evaluate(make_env, policy, arms, seeds, **kw):
+        (arm,) = arms
+        assert arm.name == "base" and arm.policy is policy
+        played.append((policy.episodes, tuple(seeds), kw["max_decisions"]))
+        return _Played(rates[policy.episodes])
+
+    monkeypatch.setattr(gen, "evaluate_arms", evaluate)
+    return played
+
+
+def test_the_ladder_stops_at_the_first_number_of_demos_with_some_base_success(monkeypatch, tmp_path):
+    played = _fake_ladder(monkeypatch, {1: 0.0, 2: 0.125, 3: 0.25, 5: 0.75, 10: 1.0})
+    s = gen.GenSettings(bc_ladder=(1, 2, 3, 5, 10), bc_min_success=0.2, horizon=300, chunk=5)
+    out = gen.calibrate_bc("door-open-v3", "bc-diffusion", s, cache_dir=tmp_path)
+    assert out == {"episodes": 3, "validation_success": {"1": 0.0, "2": 0.125, "3": 0.25}}
+    # only the base policy, on the validation seeds, one decision per chunk
+    assert played == [(e, s.val_seeds, 60) for e in (1, 2, 3)]
+    played.clear()
+    out = gen.calibrate_bc("door-open-v3", "bc-gaussian", s, cache_dir=tmp_path)
+    assert out["episodes"] == 3 and played[0][2] == 300  # one decision per step
+
+
+def test_a_ladder_that_never_reaches_the_threshold_keeps_its_last_rung(monkeypatch, tmp_path):
+    _fake_ladder(monkeypatch, {2: 0.0, 4: 0.125})
+    s = gen.GenSettings(bc_ladder=(2, 4), bc_min_success=0.2)
+    assert gen.calibrate_bc("reach-v3", "bc-gaussian", s, cache_dir=tmp_path) == {
+        "episodes": 4, "validation_success": {"2": 0.0, "4": 0.125}}
+
+
+@pytest.mark.parametrize("ladder", [(), (0, 2), (3, 2), (2, 2)])
+def test_a_ladder_must_be_increasing_counts_of_at_least_one(ladder, tmp_path):
+    with pytest.raises(ValueError, match="bc_ladder must be increasing numbers of episodes"):
+        gen.calibrate_bc("reach-v3", "bc-gaussian", gen.GenSettings(bc_ladder=ladder), cache_dir=tmp_path)
+    with pytest.raises(ValueError, match="calibrates the behaviour-cloned kinds"):
+        gen.calibrate_bc("reach-v3", "noisy-expert", gen.GenSettings(bc_ladder=(1,)), cache_dir=tmp_path)
+
+
+def test_a_calibrated_cell_plays_the_policy_cloned_from_the_chosen_demos(monkeypatch, tmp_path):
+    asked = []
+
+    class Constant:
+        def sample(self, obs, n):
+            return np.ones(n, np.int64)
+
+    def policy(task, kind, s, cache):
+        asked.append(s.bc_episodes)
+        return Constant()
+
+    monkeypatch.setattr(gen, "_policy", policy)
+    monkeypatch.setattr(gen, "calibrate_bc", lambda task, kind, s, cache_dir: {
+        "episodes": 2, "validation_success": {"1": 0.0, "2": 0.5}})
+    s = gen.GenSettings(search_seeds=(0,), val_seeds=(), eval_seeds=(7,), horizon=10,
+                        num_simulations=2, arms=("base", "sva"), bc_ladder=(1, 2))
+    with pytest.warns(UserWarning):
+        r = gen.run_cell("CartPole-v1", "bc-gaussian", s, cache_dir=tmp_path)
+    assert asked == [2] and r["bc_demos"] == {"episodes": 2, "validation_success": {"1": 0.0, "2": 0.5}}
+    (row,) = gen.summarise([r])["cells"]
+    assert row["bc_episodes"] == 2
+    # without a ladder the cell clones from bc_episodes and says nothing of demos
+    asked.clear()
+    with pytest.warns(UserWarning):
+        r = gen.run_cell("CartPole-v1", "bc-gaussian", gen.GenSettings(
+            search_seeds=(0,), val_seeds=(), eval_seeds=(7,), horizon=10, num_simulations=2,
+            arms=("base", "sva")), cache_dir=tmp_path)
+    assert asked == [10] and "bc_demos" not in r and "bc_episodes" not in gen.summarise([r])["cells"][0]

@@ -72,3 +72,31 @@ def test_a_record_with_other_settings_is_refused_untouched_or_replaced_on_reques
     new = json.loads(rec.read_text())
     assert new["settings"]["rollout_depth"] != 99
     assert [r["task"] for r in new["tables"]["held-out"]["cells"]] == ["dial-turn-v3"]
+
+
+def test_a_ladder_run_is_its_own_record_with_the_demos_each_cell_was_cloned_from(bench, tmp_path):
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from _generalisation_md import ladder_section
+
+    folder = tmp_path / "a"
+    _cell(folder, "lever-pull-v3", 0.25, 0.5)
+    path = folder / "lever-pull-v3__noisy-expert.json"
+    cell = json.loads(path.read_text())
+    cell["bc_demos"] = {"episodes": 2, "validation_success": {"1": 0.0, "2": 0.375}}
+    path.write_text(json.dumps(cell))
+    rec = tmp_path / "rec.json"
+    _run(bench, folder, rec, "--bc-ladder", "1,2,3")
+    new = json.loads(rec.read_text())
+    assert new["benchmark"] == "generalisation_bc_ladder" and new["settings"]["bc_ladder"] == [1, 2, 3]
+    (row,) = new["tables"]["held-out"]["cells"]
+    assert row["bc_episodes"] == 2 and row["bc_ladder"] == "1: 0.00, 2: 0.38"
+    # the plain suite's record is another benchmark: its settings have no ladder
+    with pytest.raises(SystemExit, match=r"bc_ladder: \[1, 2, 3\] there, \[\] here"):
+        _run(bench, folder, rec)
+    lines = ladder_section(new, lambda rec, table: ["(provenance)"])
+    assert any("first number of clean scripted episodes in (1, 2, 3)" in ln for ln in lines)
+    header = next(ln for ln in lines if ln.startswith("| task"))
+    assert header.startswith("| task | policy | demos | base |")
+    assert any(ln.startswith("| lever-pull | noisy-expert | 2 | 0.25 |") for ln in lines)

@@ -33,6 +33,18 @@ from sva_gym.parallel.factories import load_object, make_env, make_policy
 __all__ = ["load_object", "main", "make_env", "make_policy", "parse_hyperparameter", "parse_seeds"]
 
 
+def parse_ladder(text: str) -> list[int]:
+    """``"1,2,3,5,10"`` -> [1, 2, 3, 5, 10]: increasing numbers of demonstrations, at least 1."""
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        counts = []
+    if not counts or counts[0] < 1 or counts != sorted(set(counts)):
+        raise argparse.ArgumentTypeError(
+            f"--bc-ladder takes increasing numbers of demonstrations, at least 1, like 1,2,3,5,10; got {text!r}")
+    return counts
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"0:30"`` -> 0..29, ``"1,5,9"`` -> [1, 5, 9], ``"7"`` -> [7].
 
@@ -455,6 +467,8 @@ def _cmd_generalisation(args: argparse.Namespace) -> int:
     over: dict[str, Any] = {}
     if args.seeds is not None:
         over["eval_seeds"] = tuple(args.seeds)
+    if args.bc_ladder is not None:
+        over["bc_ladder"] = tuple(args.bc_ladder)
     if args.max_decisions is not None:
         raise ValueError("the generalisation suite caps episodes at its own horizon; leave out "
                          "--max-decisions")
@@ -479,6 +493,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.suite == "generalisation":
         return _cmd_generalisation(args)
+    if args.bc_ladder is not None:
+        raise ValueError("--bc-ladder is for the generalisation suite's BC policies; leave it out "
+                         f"of `sva bench {args.suite}`")
     over = {}
     if args.seeds is not None:
         over["seeds"] = tuple(args.seeds)
@@ -801,6 +818,10 @@ def _parser(preset: Any = None) -> argparse.ArgumentParser:
                    help="generalisation only: which cells to run (default tuning)")
     b.add_argument("--policies", help="generalisation only: comma-separated policy kinds "
                                       "(noisy-expert, bc-gaussian, bc-diffusion, ppo)")
+    b.add_argument("--bc-ladder", type=parse_ladder, default=None,
+                   help="generalisation only: clone each BC policy from the first of these numbers "
+                        "of demonstrations (e.g. 1,2,3,5,10) whose base success on the validation "
+                        "seeds reaches 0.2, instead of from 10")
     b.add_argument("--profile", default="quick", help="quick or full")
     b.add_argument("--out", default=None, help="output dir (default runs/SUITE-PROFILE)")
     b.add_argument("--overwrite", action="store_true",

@@ -44,8 +44,8 @@ from sva_gym.search.rollouts import collect_rollout_returns
 from sva_gym.search.wrapper import SearchWrapper
 from sva_gym.value.qmodel import QModel
 
-__all__ = ["CELLS", "GenSettings", "HELD_OUT", "TUNING", "cells", "run_cell", "run_generalisation",
-           "summarise", "summarise_rows"]
+__all__ = ["CELLS", "GenSettings", "HELD_OUT", "TUNING", "calibrate_bc", "cells", "run_cell",
+           "run_generalisation", "summarise", "summarise_rows"]
 
 # The split, fixed before any run: Meta-World tasks in sorted order, every fourth one (from
 # the first) for tuning; the Gymnasium MuJoCo balance task for tuning, three others held out.
@@ -91,6 +91,11 @@ class GenSettings:
     chunk: int = 5  # Meta-World: steps per candidate of the noisy expert and the diffusion policy
     expert_sigma: float = 1.0
     bc_episodes: int = 10  # clean scripted episodes the BC policies are cloned from
+    # When set, each BC policy is cloned instead from the first number of episodes in this
+    # ladder whose base success on ``val_seeds`` reaches ``bc_min_success`` (the last if none
+    # does): a policy that succeeds only some of the time, chosen by the base policy alone
+    bc_ladder: tuple[int, ...] = ()
+    bc_min_success: float = 0.2
     bc_seed: int = 5000  # reset seed of the first of them (never a search or eval seed)
     ppo_steps: int = 20_000
     arms: tuple[str, ...] = ARMS
@@ -163,17 +168,54 @@ def _policy(task: str, kind: str, s: GenSettings, cache_dir: Path) -> Any:
     raise ValueError(f"unknown policy kind {kind!r}; expected one of {MW_POLICIES + ('ppo',)}")
 
 
+def _decisions(task: str, kind: str, s: GenSettings) -> int:
+    """Decisions per episode: one per step, or one per chunk for the chunked policies."""
+    return s.horizon // (1 if kind in ("bc-gaussian", "ppo") else s.chunk)
+
+
+def calibrate_bc(task: str, kind: str, settings: GenSettings | None = None, *,
+                 cache_dir: str | os.PathLike = "runs/policy-cache") -> dict[str, Any]:
+    """How many demonstrations a BC cell's policy is cloned from, under ``settings.bc_ladder``.
+
+    Walks the ladder, cloning (or loading from ``cache_dir``) the policy from each number of
+    clean scripted episodes and playing it alone on ``val_seeds``, and stops at the first
+    whose success rate reaches ``bc_min_success``; the last rung if none does. Only the base
+    policy is played, never an SVA arm. Returns ``{"episodes": n, "validation_success":
+    {str(episodes): rate, ...}}`` over the rungs tried.
+    """
+    s = settings or GenSettings()
+    if not kind.startswith("bc-"):
+        raise ValueError(f"calibrate_bc calibrates the behaviour-cloned kinds (bc-gaussian, "
+                         f"bc-diffusion), not {kind!r}")
+    if not s.bc_ladder or any(e < 1 for e in s.bc_ladder) or list(s.bc_ladder) != sorted(set(s.bc_ladder)):
+        raise ValueError(f"bc_ladder must be increasing numbers of episodes, at least 1; got {s.bc_ladder}")
+    tried: dict[str, float] = {}
+    for episodes in s.bc_ladder:
+        rung = replace(s, bc_episodes=episodes)
+        policy = _policy(task, kind, rung, Path(cache_dir))
+        res = evaluate_arms(lambda: _make_env(task, s.horizon), policy, [BaseArm(policy)],
+                            s.val_seeds, success="info", task=task,
+                            max_decisions=_decisions(task, kind, s))
+        tried[str(episodes)] = res.success_rate("base")
+        if tried[str(episodes)] >= s.bc_min_success:
+            break
+    return {"episodes": episodes, "validation_success": tried}
+
+
 def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
              cache_dir: str | os.PathLike = "runs/policy-cache") -> dict[str, Any]:
     """Search, fit and evaluate one cell; a JSON-ready dict of its results."""
     s = settings or GenSettings()
     t0 = time.perf_counter()
     cache = Path(cache_dir)
-    policy = _policy(task, kind, s, cache)
+    bc_demos = None
+    if s.bc_ladder and kind.startswith("bc-"):
+        bc_demos = calibrate_bc(task, kind, s, cache_dir=cache)
+        s = replace(s, bc_episodes=bc_demos["episodes"])
+    policy = _policy(task, kind, s, cache)  # loaded afresh: its sampler as if never played
     t_policy = time.perf_counter() - t0  # trained here, or loaded from the cache
     success = "survive" if task in SURVIVAL else "info"
-    per_step = 1 if kind in ("bc-gaussian", "ppo") else s.chunk
-    decisions = s.horizon // per_step
+    decisions = _decisions(task, kind, s)
     env = _make_env(task, s.horizon)
     ds = ValueDataset()
     wrapper = SearchWrapper(env, policy, num_candidates=s.num_candidates,
@@ -238,6 +280,7 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
     return {
         "task": task, "policy": kind,
         "success_rule": "return" if task in RETURN_BASED else success, "samples": len(ds),
+        **({"bc_demos": bc_demos} if bc_demos is not None else {}),
         "search_env_steps": int(search_steps),
         "check": None if q is None or q.selection_check is None else q.selection_check.to_json(),
         "unfitted": unfitted,
@@ -348,6 +391,8 @@ def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]
                "ranking_accuracy": r["check"]["accuracy"] if r["check"] else None,
                "check_ok": r["check"]["ok"] if r["check"] else None, "falls_back": r["falls_back"],
                "seconds": r["seconds"]["total"]}
+        if "bc_demos" in r:  # cloned from a calibrated number of demonstrations
+            row["bc_episodes"] = r["bc_demos"]["episodes"]
         for arm, v in r["arms"].items():
             row[f"{arm}_success"], row[f"{arm}_return"] = v["success"], v["return"]
             if arm != ref:
