@@ -101,9 +101,6 @@ def main(argv: list[str]) -> None:
         if kept:
             print(f"kept from {path}: {len(kept)} recorded cells of split {args.split!r}")
         rows = sorted(kept + rows, key=lambda r: (r["task"], r["policy"]))
-    # SVA minus an arm is the difference of their rates and returns (the same episodes): the
-    # record keeps the rates and the intervals, not the differences
-    rows = [{k: v for k, v in r.items() if not k.endswith(("_diff", "_rdiff"))} for r in rows]
     summary = summarise_rows(rows)  # the mean and the cells below base of the rows recorded
     for r in rows:
         print(f"{r['task']:<26} {r['policy']:<13} base {r['base_success']:.2f} sva "

@@ -60,7 +60,9 @@ def test_summary_means_success_cells_only_and_names_cells_below_base():
     assert s["mean"] == {"sva_minus_base": pytest.approx(0.1)}  # (0.4 - 0.2) / 2; "c" left out
     assert s["below_base"] == ["b/p"]
     assert [r["task"] for r in s["cells"]] == ["a", "b", "c"]
-    assert s["cells"][2]["base_rdiff"] == 2.0
+    c = s["cells"][2]  # rates and intervals; SVA minus an arm follows from the rates
+    assert (c["sva_return"] - c["base_return"], c["base_rlow"], c["base_rhigh"]) == (2.0, 1.0, 3.0)
+    assert not [k for r in s["cells"] for k in r if k.endswith(("_diff", "_rdiff"))]
 
 
 def test_summary_of_rows_takes_the_differences_from_the_rates():

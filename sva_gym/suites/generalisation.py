@@ -384,7 +384,12 @@ def _line(r: dict[str, Any]) -> str:
 
 
 def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]:
-    """Per-cell rows, and the mean over cells of SVA minus each arm (success and return)."""
+    """Per-cell rows, and the mean over cells of SVA minus each arm (:func:`summarise_rows`).
+
+    A row has each arm's success rate and mean return (``{arm}_success``, ``{arm}_return``)
+    and the paired 95% interval of SVA minus each other arm (``{arm}_low`` / ``{arm}_high``
+    for success, ``{arm}_rlow`` / ``{arm}_rhigh`` for return); SVA minus an arm is the
+    difference of their rates, the arms having played the same episodes."""
     rows = []
     for r in sorted(results, key=lambda x: (x["task"], x["policy"])):
         row = {"task": r["task"], "policy": r["policy"], "rule": r["success_rule"],
@@ -396,10 +401,8 @@ def summarise(results: list[dict[str, Any]], ref: str = "sva") -> dict[str, Any]
         for arm, v in r["arms"].items():
             row[f"{arm}_success"], row[f"{arm}_return"] = v["success"], v["return"]
             if arm != ref:
-                row[f"{arm}_diff"], row[f"{arm}_low"], row[f"{arm}_high"] = (
-                    v[f"{ref}_minus"], v["low"], v["high"])
-                row[f"{arm}_rdiff"], row[f"{arm}_rlow"], row[f"{arm}_rhigh"] = (
-                    v[f"{ref}_minus_return"], v["return_low"], v["return_high"])
+                row[f"{arm}_low"], row[f"{arm}_high"] = v["low"], v["high"]
+                row[f"{arm}_rlow"], row[f"{arm}_rhigh"] = v["return_low"], v["return_high"]
         rows.append(row)
     return {"cells": rows, **summarise_rows(rows)}
 
@@ -408,8 +411,7 @@ def summarise_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """From :func:`summarise`'s rows: ``mean``, SVA minus each arm averaged over the success
     cells (``info`` and ``survive``; the return-based cells are left out), and ``below_base``,
     the cells whose interval of SVA minus base lies below zero. The differences are taken
-    from the rows' success rates (the arms play the same episodes), so rows need not carry
-    ``{arm}_diff``."""
+    from the rows' success rates (the arms play the same episodes)."""
     info_rows = [r for r in rows if r["rule"] in ("info", "survive")]
     mean = {}
     for arm in ("base", "no-mcts", "paper", "oracle"):
