@@ -1,6 +1,7 @@
 """The generalisation suite: its fixed split, its tables, and one real cell end to end."""
 
 import json
+import warnings
 from dataclasses import asdict
 
 import gymnasium as gym
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 import sva_gym
+from sva_gym.errors import NoSuccessWarning
 from sva_gym.evaluate.results import EpisodeRecord, EvalResults
 from sva_gym.suites import generalisation as gen
 
@@ -167,6 +169,8 @@ def _fake_ladder(monkeypatch, rates):
     monkeypatch.setattr(gen, "_make_env", lambda task, horizon: None)
 
     def evaluate(make_env, policy, arms, seeds, **kw):
+        if rates[policy.episodes] == 0:  # as evaluate_arms warns where no episode succeeds
+            warnings.warn("no episode signalled success", NoSuccessWarning, stacklevel=2)
         (arm,) = arms
         assert arm.name == "base" and arm.policy is policy
         played.append((policy.episodes, tuple(seeds), kw["max_decisions"]))
@@ -179,7 +183,9 @@ def _fake_ladder(monkeypatch, rates):
 def test_the_ladder_stops_at_the_first_number_of_demos_with_some_base_success(monkeypatch, tmp_path):
     played = _fake_ladder(monkeypatch, {1: 0.0, 2: 0.125, 3: 0.25, 5: 0.75, 10: 1.0})
     s = gen.GenSettings(bc_ladder=(1, 2, 3, 5, 10), bc_min_success=0.2, horizon=300, chunk=5)
-    out = gen.calibrate_bc("door-open-v3", "bc-diffusion", s, cache_dir=tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the rung without success is expected: no warning
+        out = gen.calibrate_bc("door-open-v3", "bc-diffusion", s, cache_dir=tmp_path)
     assert out == {"episodes": 3, "validation_success": {"1": 0.0, "2": 0.125, "3": 0.25}}
     # only the base policy, on the validation seeds, one decision per chunk
     assert played == [(e, s.val_seeds, 60) for e in (1, 2, 3)]

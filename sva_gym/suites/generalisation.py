@@ -35,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.data.dataset import ValueDataset
-from sva_gym.errors import DatasetError
+from sva_gym.errors import DatasetError, NoSuccessWarning
 from sva_gym.evaluate.metrics import paired_difference
 from sva_gym.evaluate.results import EvalResults
 from sva_gym.evaluate.runner import BaseArm, BestOfNArm, OracleArm, evaluate_arms
@@ -193,9 +193,11 @@ def calibrate_bc(task: str, kind: str, settings: GenSettings | None = None, *,
     for episodes in s.bc_ladder:
         rung = replace(s, bc_episodes=episodes)
         policy = _policy(task, kind, rung, Path(cache_dir))
-        res = evaluate_arms(lambda: _make_env(task, s.horizon), policy, [BaseArm(policy)],
-                            s.val_seeds, success="info", task=task,
-                            max_decisions=_decisions(task, kind, s))
+        with warnings.catch_warnings():  # a rung without success is what the ladder looks past
+            warnings.simplefilter("ignore", NoSuccessWarning)
+            res = evaluate_arms(lambda: _make_env(task, s.horizon), policy, [BaseArm(policy)],
+                                s.val_seeds, success="info", task=task,
+                                max_decisions=_decisions(task, kind, s))
         tried[str(episodes)] = res.success_rate("base")
         if tried[str(episodes)] >= s.bc_min_success:
             break
