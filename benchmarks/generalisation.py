@@ -30,6 +30,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _record  # noqa: E402
 
+from sva_gym.cli.main import parse_ladder  # noqa: E402
 from sva_gym.suites.generalisation import (  # noqa: E402
     GenSettings,
     cells,
@@ -49,7 +50,7 @@ def main(argv: list[str]) -> None:
     p.add_argument("--policies", help="comma-separated subset of policy kinds")
     p.add_argument("--finished", action="store_true",
                    help="run nothing: record the cells of the split already finished in --out")
-    p.add_argument("--bc-ladder", help="comma-separated numbers of demonstrations: clone each BC "
+    p.add_argument("--bc-ladder", type=parse_ladder, help="comma-separated numbers of demonstrations: clone each BC "
                    "policy from the first whose base success on the validation seeds reaches "
                    "GenSettings.bc_min_success")
     p.add_argument("--replace", action="store_true",
@@ -58,7 +59,7 @@ def main(argv: list[str]) -> None:
     date = _record.utc_now()
     settings = GenSettings()
     if args.bc_ladder:
-        settings = replace(settings, bc_ladder=tuple(int(x) for x in args.bc_ladder.split(",")))
+        settings = replace(settings, bc_ladder=args.bc_ladder)
     name = "generalisation_bc_ladder" if settings.bc_ladder else "generalisation"
     plain = {k: (list(v) if isinstance(v, tuple) else v) for k, v in settings.__dict__.items()}
     path = Path(args.json) if args.json else None

@@ -171,9 +171,9 @@ def test_bench_bc_ladder_reaches_the_generalisation_settings(monkeypatch, tmp_pa
     from sva_gym.cli.main import parse_ladder
     from sva_gym.suites import generalisation
 
-    assert parse_ladder("1,2,3,5,10") == [1, 2, 3, 5, 10]
-    for bad in ("0,1", "3,2", "2,2", "a", ""):
-        with pytest.raises(argparse.ArgumentTypeError, match="increasing numbers of demonstrations"):
+    assert parse_ladder("1,2,3,5,10") == (1, 2, 3, 5, 10)
+    for bad in ("a", "", "1,x"):
+        with pytest.raises(argparse.ArgumentTypeError, match="comma-separated numbers of demonstrations"):
             parse_ladder(bad)
     seen = {}
 
@@ -187,5 +187,8 @@ def test_bench_bc_ladder_reaches_the_generalisation_settings(monkeypatch, tmp_pa
     assert seen["settings"].bc_ladder == (1, 2, 5)
     assert main(["bench", "generalisation", "--out", out]) == 0
     assert seen["settings"].bc_ladder == ()
+    capsys.readouterr()
+    assert main(["bench", "generalisation", "--bc-ladder", "3,2", "--out", out]) == 2
+    assert "bc_ladder must be increasing numbers of demonstrations" in capsys.readouterr().err
     assert main(["bench", "metaworld", "--bc-ladder", "1,2", "--out", str(tmp_path / "mw")]) == 2
     assert "--bc-ladder is for the generalisation suite" in capsys.readouterr().err

@@ -201,10 +201,14 @@ def test_a_ladder_that_never_reaches_the_threshold_keeps_its_last_rung(monkeypat
         "episodes": 4, "validation_success": {"2": 0.0, "4": 0.125}}
 
 
-@pytest.mark.parametrize("ladder", [(), (0, 2), (3, 2), (2, 2)])
+@pytest.mark.parametrize("ladder", [(0, 2), (3, 2), (2, 2)])
 def test_a_ladder_must_be_increasing_counts_of_at_least_one(ladder, tmp_path):
-    with pytest.raises(ValueError, match="bc_ladder must be increasing numbers of episodes"):
-        gen.calibrate_bc("reach-v3", "bc-gaussian", gen.GenSettings(bc_ladder=ladder), cache_dir=tmp_path)
+    with pytest.raises(ValueError, match=r"bc_ladder must be increasing numbers of demonstrations.*got \("):
+        gen.GenSettings(bc_ladder=ladder)
+    with pytest.raises(ValueError, match="bc_min_success is a success rate in"):
+        gen.GenSettings(bc_ladder=(1, 2), bc_min_success=20)
+    with pytest.raises(ValueError, match="bc_ladder, which is empty"):
+        gen.calibrate_bc("reach-v3", "bc-gaussian", gen.GenSettings(), cache_dir=tmp_path)
     with pytest.raises(ValueError, match="calibrates the behaviour-cloned kinds"):
         gen.calibrate_bc("reach-v3", "noisy-expert", gen.GenSettings(bc_ladder=(1,)), cache_dir=tmp_path)
 

@@ -33,15 +33,16 @@ from sva_gym.parallel.factories import load_object, make_env, make_policy
 __all__ = ["load_object", "main", "make_env", "make_policy", "parse_hyperparameter", "parse_seeds"]
 
 
-def parse_ladder(text: str) -> list[int]:
-    """``"1,2,3,5,10"`` -> [1, 2, 3, 5, 10]: increasing numbers of demonstrations, at least 1."""
+def parse_ladder(text: str) -> tuple[int, ...]:
+    """``"1,2,3,5,10"`` -> (1, 2, 3, 5, 10): numbers of demonstrations (``GenSettings.bc_ladder``
+    checks that they increase)."""
     try:
-        counts = [int(x) for x in text.split(",") if x.strip()]
+        counts = tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
-        counts = []
-    if not counts or counts[0] < 1 or counts != sorted(set(counts)):
+        counts = ()
+    if not counts:
         raise argparse.ArgumentTypeError(
-            f"--bc-ladder takes increasing numbers of demonstrations, at least 1, like 1,2,3,5,10; got {text!r}")
+            f"--bc-ladder takes comma-separated numbers of demonstrations, like 1,2,3,5,10; got {text!r}")
     return counts
 
 
@@ -468,7 +469,7 @@ def _cmd_generalisation(args: argparse.Namespace) -> int:
     if args.seeds is not None:
         over["eval_seeds"] = tuple(args.seeds)
     if args.bc_ladder is not None:
-        over["bc_ladder"] = tuple(args.bc_ladder)
+        over["bc_ladder"] = args.bc_ladder
     if args.max_decisions is not None:
         raise ValueError("the generalisation suite caps episodes at its own horizon; leave out "
                          "--max-decisions")

@@ -102,6 +102,14 @@ class GenSettings:
     paper_benchmark: str = "simpler"  # whose lambdas the "paper" arm plays (presets.PAPER_BENCHMARKS)
     qmodel: dict[str, Any] = field(default_factory=dict)  # QModel hyperparameters (default: none)
 
+    def __post_init__(self) -> None:
+        ladder = list(self.bc_ladder)
+        if ladder and (ladder[0] < 1 or ladder != sorted(set(ladder))):
+            raise ValueError(f"bc_ladder must be increasing numbers of demonstrations, at least 1, "
+                             f"like (1, 2, 3, 5, 10); got {tuple(self.bc_ladder)}")
+        if not 0.0 <= self.bc_min_success <= 1.0:
+            raise ValueError(f"bc_min_success is a success rate in [0, 1]; got {self.bc_min_success}")
+
 
 def cells(split: str, tasks: list[str] | None = None, policies: list[str] | None = None
           ) -> list[tuple[str, str]]:
@@ -187,8 +195,9 @@ def calibrate_bc(task: str, kind: str, settings: GenSettings | None = None, *,
     if not kind.startswith("bc-"):
         raise ValueError(f"calibrate_bc calibrates the behaviour-cloned kinds (bc-gaussian, "
                          f"bc-diffusion), not {kind!r}")
-    if not s.bc_ladder or any(e < 1 for e in s.bc_ladder) or list(s.bc_ladder) != sorted(set(s.bc_ladder)):
-        raise ValueError(f"bc_ladder must be increasing numbers of episodes, at least 1; got {s.bc_ladder}")
+    if not s.bc_ladder:
+        raise ValueError("calibrate_bc walks settings.bc_ladder, which is empty; give it numbers "
+                         "of demonstrations, e.g. GenSettings(bc_ladder=(1, 2, 3, 5, 10))")
     tried: dict[str, float] = {}
     for episodes in s.bc_ladder:
         rung = replace(s, bc_episodes=episodes)
