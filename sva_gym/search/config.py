@@ -20,7 +20,9 @@ __all__ = ["DEFAULTS", "SearchConfig"]
 
 @dataclass(frozen=True)
 class SearchConfig:
-    """The search's settings; the defaults are the paper's smallest budget.
+    """The search's settings. The budgets are those of the paper's smallest benchmark; the
+    discount, the Q normalisation, the backup and the value of unvisited edges depart from
+    the paper (docs/paper.md lists each, and ``paper_preset`` restores them).
 
     >>> SearchConfig(num_simulations=8).num_candidates
     16
