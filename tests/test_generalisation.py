@@ -213,7 +213,7 @@ def test_a_ladder_must_be_increasing_counts_of_at_least_one(ladder, tmp_path):
         gen.calibrate_bc("reach-v3", "noisy-expert", gen.GenSettings(bc_ladder=(1,)), cache_dir=tmp_path)
 
 
-def test_a_calibrated_cell_plays_the_policy_cloned_from_the_chosen_demos(monkeypatch, tmp_path):
+def test_a_calibrated_cell_plays_the_policy_cloned_from_the_chosen_demos(monkeypatch, tmp_path, capsys):
     asked = []
 
     class Constant:
@@ -230,7 +230,13 @@ def test_a_calibrated_cell_plays_the_policy_cloned_from_the_chosen_demos(monkeyp
     s = gen.GenSettings(search_seeds=(0,), val_seeds=(), eval_seeds=(7,), horizon=10,
                         num_simulations=2, arms=("base", "sva"), bc_ladder=(1, 2))
     with pytest.warns(UserWarning):
-        r = gen.run_cell("CartPole-v1", "bc-gaussian", s, cache_dir=tmp_path)
+        r = gen.run_cell("CartPole-v1", "bc-gaussian", s, cache_dir=tmp_path, progress=True)
+    # one line per phase on stderr, each naming the cell
+    err = capsys.readouterr().err.splitlines()
+    assert [ln.split(": ", 1)[1].split(" (")[0] for ln in err] == [
+        "policy ready, cloned from 2 demonstrations", f"searched 1 episode, {r['samples']} samples",
+        "fitted the Q-model", "evaluated 2 arms on 1 seed"]
+    assert all(ln.startswith("CartPole-v1 bc-gaussian: ") and ln.endswith(" s)") for ln in err)
     assert asked == [2] and r["bc_demos"] == {"episodes": 2, "validation_success": {"1": 0.0, "2": 0.5}}
     (row,) = gen.summarise([r])["cells"]
     assert row["bc_episodes"] == 2

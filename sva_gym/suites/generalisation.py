@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 import warnings
 from dataclasses import asdict, dataclass, field, replace
@@ -176,6 +177,10 @@ def _policy(task: str, kind: str, s: GenSettings, cache_dir: Path) -> Any:
     raise ValueError(f"unknown policy kind {kind!r}; expected one of {MW_POLICIES + ('ppo',)}")
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def _decisions(task: str, kind: str, s: GenSettings) -> int:
     """Decisions per episode: one per step, or one per chunk for the chunked policies."""
     return s.horizon // (1 if kind in ("bc-gaussian", "ppo") else s.chunk)
@@ -214,10 +219,19 @@ def calibrate_bc(task: str, kind: str, settings: GenSettings | None = None, *,
 
 
 def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
-             cache_dir: str | os.PathLike = "runs/policy-cache") -> dict[str, Any]:
-    """Search, fit and evaluate one cell; a JSON-ready dict of its results."""
+             cache_dir: str | os.PathLike = "runs/policy-cache", progress: bool = False) -> dict[str, Any]:
+    """Search, fit and evaluate one cell; a JSON-ready dict of its results. With ``progress``,
+    one line on stderr as each phase ends (a cell takes minutes)."""
     s = settings or GenSettings()
     t0 = time.perf_counter()
+    last = [t0]
+
+    def say(what: str) -> None:
+        if progress:
+            now = time.perf_counter()
+            print(f"{task} {kind}: {what} ({now - last[0]:.0f} s)", file=sys.stderr, flush=True)
+            last[0] = now
+
     cache = Path(cache_dir)
     bc_demos = None
     if s.bc_ladder and kind.startswith("bc-"):
@@ -225,6 +239,7 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
         s = replace(s, bc_episodes=bc_demos["episodes"])
     policy = _policy(task, kind, s, cache)  # loaded afresh: its sampler as if never played
     t_policy = time.perf_counter() - t0  # trained here, or loaded from the cache
+    say("policy ready" + (f", cloned from {s.bc_episodes} demonstrations" if bc_demos else ""))
     success = "survive" if task in SURVIVAL else "info"
     decisions = _decisions(task, kind, s)
     env = _make_env(task, s.horizon)
@@ -235,6 +250,7 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
     wrapper.collect(s.search_seeds, success=success, max_decisions=decisions, progress=False)
     search_steps = wrapper.stats.env_steps
     t_search = time.perf_counter() - t0
+    say(f"searched {_count(len(s.search_seeds), 'episode')}, {_count(len(ds), 'sample')}")
     unfitted: dict[str, str] = {}  # arm -> why it plays the policy's own sample
 
     def fitted_arm(data: ValueDataset, name: str) -> tuple[Any, Any]:
@@ -259,6 +275,7 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         sva_arm, q = timed("fit", fitted_arm, ds, "sva")
+    say("fitted the Q-model")
     arms: list[Any] = [BaseArm(policy), sva_arm]
     check_nm = None
     if "no-mcts" in s.arms:
@@ -273,8 +290,10 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
             nm_arm, q_mc = timed("fit", fitted_arm, ds_mc, "no-mcts")
         check_nm = None if q_mc is None else q_mc.selection_check
         arms.append(nm_arm)
+        say("no-MCTS rollouts and fit")
     if "paper" in s.arms:
         arms.append(timed("fit", _paper_arm, policy, ds, s, unfitted))
+        say("fitted the paper arm")
     if "oracle" in s.arms:
         arms.append(OracleArm(policy, n=s.oracle_n, depth=s.oracle_depth))
     validation = {}
@@ -285,9 +304,11 @@ def run_cell(task: str, kind: str, settings: GenSettings | None = None, *,
                     _make_env(task, s.horizon), s.val_seeds, success=success,
                     max_decisions=decisions))
                 validation[arm.name] = asdict(v)
+        say(f"validated on {_count(len(s.val_seeds), 'seed')}")
     t = time.perf_counter()
     res = evaluate_arms(lambda: _make_env(task, s.horizon), policy, arms, s.eval_seeds,
                         success=success, task=task, max_decisions=decisions)
+    say(f"evaluated {_count(len(arms), 'arm')} on {_count(len(s.eval_seeds), 'seed')}")
     return {
         "task": task, "policy": kind,
         "success_rule": "return" if task in RETURN_BASED else success, "samples": len(ds),
@@ -342,12 +363,12 @@ def _arm_table(res: EvalResults, ref: str = "sva") -> dict[str, Any]:
     return out
 
 
-def _run_one(args: tuple[str, str, GenSettings, str, str]) -> dict[str, Any]:
-    task, kind, s, cache_dir, out = args
+def _run_one(args: tuple[str, str, GenSettings, str, str, bool]) -> dict[str, Any]:
+    task, kind, s, cache_dir, out, progress = args
     path = Path(out) / f"{task}__{kind}.json"
     if path.exists():  # a finished cell is kept: rerunning the command resumes
         return json.loads(path.read_text())
-    result = run_cell(task, kind, s, cache_dir=cache_dir)
+    result = run_cell(task, kind, s, cache_dir=cache_dir, progress=progress)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(result))
     os.replace(tmp, path)
@@ -359,12 +380,13 @@ def run_generalisation(split: str, out: str | os.PathLike, *, settings: GenSetti
                        jobs: int = 1, cache_dir: str | os.PathLike | None = None,
                        progress: bool = True) -> dict[str, Any]:
     """Run every cell of ``split`` into ``out`` (one JSON per cell, kept across reruns) and
-    write ``out/summary.json``; returns the summary (:func:`summarise`)."""
+    write ``out/summary.json``; returns the summary (:func:`summarise`). With ``progress``, a
+    line on stdout per finished cell and one on stderr per phase of each cell."""
     s = settings or GenSettings()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cache = str(cache_dir if cache_dir is not None else out / "policy-cache")
-    todo = [(t, k, s, cache, str(out)) for t, k in cells(split, tasks, policies)]
+    todo = [(t, k, s, cache, str(out), progress) for t, k in cells(split, tasks, policies)]
     (out / "settings.json").write_text(json.dumps({"split": split, **asdict(s)}, indent=1))
     if jobs > 1:
         import multiprocessing as mp
