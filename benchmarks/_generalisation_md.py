@@ -58,7 +58,8 @@ def ladder_section(rec: dict[str, Any], provenance: Any, heading: str = "###") -
         "The same suite and settings, with each behaviour-cloned policy cloned from fewer "
         f"demonstrations: the first number of clean scripted episodes in ({rungs}) whose policy "
         f"alone reaches a success rate of {s['bc_min_success']} on the {len(s['val_seeds'])} "
-        "validation seeds (`GenSettings.bc_ladder`, `sva bench generalisation --bc-ladder`), so "
+        f"validation seeds, or {s['bc_ladder'][-1]} where none does (`GenSettings.bc_ladder`, "
+        "`sva bench generalisation --bc-ladder`), so "
         "that the policy succeeds only some of the time, SVA's regime; the rule plays the base "
         "policy only, never an SVA arm. **demos**: the number it chose; the record's rows also "
         "give the validation success of each number tried (`bc_ladder`).", ""]

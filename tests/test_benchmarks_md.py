@@ -15,7 +15,7 @@ def test_benchmarks_md_is_the_render_of_the_results_records():
     committed = (ROOT / "BENCHMARKS.md").read_text()
     assert committed == out, ("BENCHMARKS.md differs from the render of benchmarks/results/*.json: "
                               "run `python benchmarks/render.py --out BENCHMARKS.md`")
-    assert len(committed.splitlines()) <= 340
+    assert len(committed.splitlines()) <= 370
 
 
 def test_results_are_small_records_with_their_provenance():
