@@ -399,3 +399,50 @@ def test_the_cached_plan_follows_a_registered_adapter_and_an_explicit_one(monkey
     assert sva_gym.snapshot(env).adapter == "whole"  # registered after the plan was made
     assert sva_gym.snapshot(env, adapter=found).adapter == "classic"  # an explicit one wins
     assert sva_gym.snapshot(env).adapter == "whole"
+
+
+class OddNames(gym.Wrapper):
+    """A wrapper whose attribute names are not identifiers, and one lone value per layer."""
+
+    def __init__(self, env, non_string_key=False):
+        super().__init__(env)
+        vars(self)["it's"] = 1
+        vars(self)['a "b"\n'] = 2.5
+        vars(self)["0 lone"] = "x"
+        if non_string_key:
+            vars(self)[7] = 3
+
+
+class Lone(gym.Wrapper):
+    def __init__(self, env):
+        super().__init__(env)
+        self.count = 0
+
+    def step(self, action):
+        self.count += 1
+        return self.env.step(action)
+
+
+@pytest.mark.parametrize("non_string_key", [False, True])
+def test_the_stack_plan_restores_any_attribute_name(non_string_key):
+    env = Lone(OddNames(gym.make("CartPole-v1"), non_string_key))
+    env.reset(seed=0)
+    env.step(0)
+    snap = sva_gym.snapshot(env)
+    plan = snap.wrappers[0]
+    assert type(plan) is StackPlan
+    assert (plan.read is None) is non_string_key  # generated code only for string names
+    odd = env.env
+    after = env.step(1)[0]
+    vars(odd)["it's"], vars(odd)['a "b"\n'], vars(odd)["0 lone"] = -1, -2.0, "y"
+    if non_string_key:
+        vars(odd)[7] = 4
+    sva_gym.restore(env, snap)
+    assert env.count == 1
+    assert (vars(odd)["it's"], vars(odd)['a "b"\n'], vars(odd)["0 lone"]) == (1, 2.5, "x")
+    assert vars(odd).get(7) == (3 if non_string_key else None)
+    np.testing.assert_array_equal(env.step(1)[0], after)
+    del vars(odd)["it's"]
+    vars(odd)["its"] = 1  # the same count of names, one renamed: planned again, not misread
+    again = sva_gym.snapshot(env)
+    assert again.wrappers[0] is not plan and "its" in vars(odd)

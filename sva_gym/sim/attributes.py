@@ -408,6 +408,41 @@ def _width(keys: tuple[Any, ...]) -> int:
     return 2 if len(keys) == 1 else len(keys)
 
 
+def _compiled(dicts: tuple[dict, ...], keys: list[tuple], skipped: list[tuple],
+              share_slices: tuple, share_layers: tuple) -> tuple[Callable[[], tuple] | None,
+                                                                 Callable[[tuple], None] | None]:
+    """A :class:`StackPlan`'s reads and writes as straight-line functions, or ``(None, None)``
+    where a name is not a string (then the plan's item getters are used).
+
+    ``read()`` returns the values the plan's getters return, in their order (a lone name of a
+    layer twice), and looks up the skipped names, raising ``KeyError`` where one is gone;
+    ``put_shared(shared)`` writes a capture's shared values back into ``dicts``. One
+    subscript per value, in generated code, instead of a getter, a ``zip`` and an
+    ``update`` per layer: at a few microseconds per call in all, these were most of a
+    snapshot's cost on a small simulator.
+    """
+    names = [k for ks in (*keys, *skipped) for k in ks]
+    if not all(type(k) is str for k in names):
+        return None, None
+    ns: dict[str, Any] = {f"d{i}": d for i, d in enumerate(dicts)}
+
+    def item(layer: int, k: str) -> str:
+        return f"d{layer}[{k!r}]"
+
+    reads = [item(i, k) for i, ks in enumerate(keys) for k in (ks if len(ks) != 1 else ks * 2)]
+    looks = [item(i, k) for i, ks in enumerate(skipped) for k in ks]
+    writes = [item(share_layers[j], k) for j, (ks, _) in enumerate(share_slices)
+              for k in (ks if len(ks) != 1 else ks * 2)]
+    src = ["def read():"]
+    if looks:
+        src.append(f"    ({', '.join(looks)},)")
+    src.append(f"    return ({''.join(r + ', ' for r in reads)})")
+    src.append("def put_shared(shared):")
+    src.append(f"    {', '.join(writes)}, = shared" if writes else "    pass")
+    exec(compile("\n".join(src), "<sva_gym.StackPlan>", "exec"), ns)  # noqa: S102 - names are repr'd
+    return ns["read"], ns["put_shared"]
+
+
 class StackPlan:
     """How the plain attributes of every wrapper of a stack above one layer are captured.
 
@@ -430,7 +465,7 @@ class StackPlan:
 
     __slots__ = ("head", "depth", "dicts", "wdicts", "nexts", "base", "lens", "getters", "types",
                  "shared", "share_dicts", "share_layers", "share_slices", "mutable", "pinned",
-                 "pinned_get", "pinned_keys", "general", "with_base", "skipped")
+                 "pinned_get", "pinned_keys", "general", "with_base", "skipped", "read", "put_shared")
 
     def __init__(self, layers: list[Any], depth: int, skip: frozenset[str],
                  base_skip: frozenset[str] | None = None,
@@ -502,6 +537,7 @@ class StackPlan:
         self.pinned = tuple(v for _, _, v in pinned)
         self.pinned_keys = tuple(k for _, k, _ in pinned)
         self.pinned_get = _all_getter(tuple(i for i, _, _ in pinned)) if pinned else None
+        self.read, self.put_shared = _compiled(self.dicts, keys, skipped, self.share_slices, self.share_layers)
 
     def holds(self, head: dict[str, Any]) -> bool:
         """Whether the env whose ``vars`` is ``head`` still has this stack: the same layers and attribute counts."""
@@ -516,8 +552,11 @@ class StackPlan:
     def capture(self) -> tuple[StackPlan, tuple, tuple] | None:
         """``(self, shared, copies)``, or None if a name is gone or a value changed type (plan again)."""
         try:
-            flat = tuple(_flat(map(_call, self.getters, self.dicts)))
-            tuple(map(_call, self.skipped, self.dicts))  # looked up: a KeyError if one is gone
+            if self.read is not None:
+                flat = self.read()
+            else:
+                flat = tuple(_flat(map(_call, self.getters, self.dicts)))
+                tuple(map(_call, self.skipped, self.dicts))  # looked up: a KeyError if one is gone
         except KeyError:  # an attribute renamed (the same count of names)
             return None
         if tuple(map(type, flat)) != self.types:
@@ -542,6 +581,9 @@ class StackPlan:
             dicts, share_dicts = self.dicts, self.share_dicts
             if self.pinned_keys:
                 dicts[-1].update(zip(self.pinned_keys, self.pinned, strict=False))
+            if self.put_shared is not None:
+                self.put_shared(shared)
+                share_dicts = ()
         else:  # the same names, in these layers
             share_dicts = tuple(dicts[i] for i in self.share_layers)
             if self.pinned_keys and covered is not None:
