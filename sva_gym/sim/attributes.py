@@ -451,7 +451,9 @@ class StackPlan:
     values' types, each wrapper's ``env`` being the next layer): each attribute is then
     treated as :class:`AttributeSnapshot` treats it, immutable values shared, containers
     copied, objects and the ``skip`` names left alone. A capture is ``(shared,
-    copies)``; a restore writes the shared values back with one ``dict.update`` per wrapper.
+    copies)``. Into the plan's own stack, the values are read and the shared ones written
+    back by code generated once per plan (:func:`_compiled`); into another stack built the
+    same way, with one ``dict.update`` per wrapper.
     A class with its own ``__setattr__`` or data descriptors keeps the general path.
 
     With ``base_skip``, the layer below the wrappers (``layers[depth]``) is planned too, as
