@@ -416,10 +416,9 @@ def _compiled(dicts: tuple[dict, ...], keys: list[tuple], skipped: list[tuple],
 
     ``read()`` returns the values the plan's getters return, in their order (a lone name of a
     layer twice), and looks up the skipped names, raising ``KeyError`` where one is gone;
-    ``put_shared(shared)`` writes a capture's shared values back into ``dicts``. One
-    subscript per value, in generated code, instead of a getter, a ``zip`` and an
-    ``update`` per layer: at a few microseconds per call in all, these were most of a
-    snapshot's cost on a small simulator.
+    ``put_shared(shared)`` writes a capture's shared values back into ``dicts``. Each is one
+    subscript per value, with no getter, ``zip`` or ``update`` per layer, which on a small
+    simulator would cost as much as the simulator's own state copy.
     """
     names = [k for ks in (*keys, *skipped) for k in ks]
     if not all(type(k) is str for k in names):
