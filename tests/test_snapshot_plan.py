@@ -402,7 +402,7 @@ def test_the_cached_plan_follows_a_registered_adapter_and_an_explicit_one(monkey
 
 
 class OddNames(gym.Wrapper):
-    """A wrapper whose attribute names are not identifiers, and one lone value per layer."""
+    """A wrapper whose attribute names are not identifiers."""
 
     def __init__(self, env, non_string_key=False):
         super().__init__(env)
@@ -414,8 +414,13 @@ class OddNames(gym.Wrapper):
 
 
 class Lone(gym.Wrapper):
+    """A wrapper whose one shared value is ``count`` (its spaces, spec and metadata are objects
+    or copied containers): a layer the plan reads and writes as a lone name."""
+
     def __init__(self, env):
         super().__init__(env)
+        self._action_space, self._observation_space = env.action_space, env.observation_space
+        self._metadata, self._cached_spec = dict(env.metadata), env.spec
         self.count = 0
 
     def step(self, action):
@@ -432,6 +437,7 @@ def test_the_stack_plan_restores_any_attribute_name(non_string_key):
     plan = snap.wrappers[0]
     assert type(plan) is StackPlan
     assert (plan.read is None) is non_string_key  # generated code only for string names
+    assert plan.share_slices[0][0] == ("count",)  # the outer layer shares a lone name
     odd = env.env
     after = env.step(1)[0]
     vars(odd)["it's"], vars(odd)['a "b"\n'], vars(odd)["0 lone"] = -1, -2.0, "y"

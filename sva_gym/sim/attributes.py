@@ -391,12 +391,18 @@ _flat = itertools.chain.from_iterable
 _env_of = operator.itemgetter("env")
 
 
+def _laid_out(keys: tuple[Any, ...]) -> tuple[Any, ...]:
+    """The keys a layer's values are read as: a lone key twice (``itemgetter`` over one key
+    returns a bare value, over two a tuple), any other count as they are."""
+    return keys * 2 if len(keys) == 1 else keys
+
+
 def _all_getter(keys: tuple[Any, ...]) -> Callable[[Any], tuple]:
     """``itemgetter`` over ``keys`` that always returns a tuple of :func:`_width` values (a lone
     key is looked up twice)."""
     if not keys:
         return _no_values
-    return operator.itemgetter(*keys) if len(keys) > 1 else operator.itemgetter(*keys, *keys)
+    return operator.itemgetter(*_laid_out(keys))
 
 
 def _no_values(d: Any) -> tuple:
@@ -405,7 +411,7 @@ def _no_values(d: Any) -> tuple:
 
 def _width(keys: tuple[Any, ...]) -> int:
     """How many values :func:`_all_getter` over ``keys`` returns."""
-    return 2 if len(keys) == 1 else len(keys)
+    return len(_laid_out(keys))
 
 
 def _compiled(dicts: tuple[dict, ...], keys: list[tuple], skipped: list[tuple],
@@ -428,10 +434,9 @@ def _compiled(dicts: tuple[dict, ...], keys: list[tuple], skipped: list[tuple],
     def item(layer: int, k: str) -> str:
         return f"d{layer}[{k!r}]"
 
-    reads = [item(i, k) for i, ks in enumerate(keys) for k in (ks if len(ks) != 1 else ks * 2)]
+    reads = [item(i, k) for i, ks in enumerate(keys) for k in _laid_out(ks)]
     looks = [item(i, k) for i, ks in enumerate(skipped) for k in ks]
-    writes = [item(share_layers[j], k) for j, (ks, _) in enumerate(share_slices)
-              for k in (ks if len(ks) != 1 else ks * 2)]
+    writes = [item(share_layers[j], k) for j, (ks, _) in enumerate(share_slices) for k in _laid_out(ks)]
     src = ["def read():"]
     if looks:
         src.append(f"    ({', '.join(looks)},)")
