@@ -77,6 +77,20 @@ def test_search_config_is_checked_once_for_the_wrapper_and_the_jobs():
     assert s.search_fields() == {**DEFAULTS.search_fields(), "num_candidates": 3}
 
 
+def test_search_settings_errors_name_only_flags_that_sva_search_has():
+    from sva_gym.parallel.jobs import SearchSettings
+
+    args = _defaults("search", "--env", "CartPole-v1", "--policy", "random", "--seeds", "0", "--out", "x")
+    assert SearchSettings.FLAGS == set(DEFAULTS.search_fields()) & set(args)
+    assert SearchSettings.FLAGS == {*SEARCH_FLAGS, "on_env_error"}
+    with pytest.raises(ValueError, match=r"^history_len must be an integer >= 0, got -1$"):
+        SearchSettings(history_len=-1)
+    with pytest.raises(ValueError, match=r"^unknown action_selection 'x'; "):
+        SearchSettings(action_selection="x")
+    with pytest.raises(ValueError, match=r"^unknown prior \(--prior\) 'x'; "):
+        SearchSettings(prior="x")
+
+
 def test_best_of_n_scores_continuous_candidates_by_density_unless_asked_for_the_papers_form():
     class Flat:
         def predict(self, obs, cands):

@@ -46,14 +46,17 @@ def _whole(value: Any) -> bool:
 @dataclass(frozen=True)
 class SearchSettings(SearchConfig):
     """The search settings (:class:`~sva_gym.search.config.SearchConfig`) and the episode
-    settings shared by every job of a run; errors name the ``sva search`` flag."""
+    settings shared by every job of a run; errors name the ``sva search`` flag of a setting
+    that has one."""
 
     max_decisions: int | None = None
     """Stop each episode after this many decisions (None: run to the end)."""
     success: str = "info"
     """How an episode counts as a success: 'info', 'survive' or 'terminate'."""
 
-    FLAGS: ClassVar[bool] = True
+    FLAGS: ClassVar[frozenset[str]] = frozenset({
+        "num_candidates", "num_simulations", "rollout_depth", "rollout_horizon", "prior", "gamma",
+        "c_puct", "normalize_q", "backup", "unvisited_q", "on_env_error"})
 
     def __post_init__(self) -> None:
         """Check every setting, so a bad one fails before a run writes anything.

@@ -70,10 +70,10 @@ class SearchConfig:
         "backup": ("path", "leaf"),
         "unvisited_q": ("mean", "zero"),
     }
-    FLAGS: ClassVar[bool] = False  # name the ``sva`` flag beside each setting in errors
+    FLAGS: ClassVar[frozenset[str]] = frozenset()  # settings whose ``sva`` flag errors name
 
     def _label(self, name: str) -> str:
-        return f"{name} (--{name.replace('_', '-')})" if self.FLAGS else name
+        return f"{name} (--{name.replace('_', '-')})" if name in self.FLAGS else name
 
     def __post_init__(self) -> None:
         """Check every setting.

@@ -328,7 +328,7 @@ class SearchWrapper(gym.Wrapper):
 
     @property
     def adapter(self) -> Any:
-        """The snapshot adapter of the env (``sva_gym.find_adapter``)."""
+        """The snapshot adapter of the env (``sva_gym.sim.find_adapter``)."""
         return self._adapter
 
     def snapshot_state(self) -> Snapshot:

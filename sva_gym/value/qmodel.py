@@ -215,7 +215,7 @@ def fit_targets(dataset: ValueDataset, targets: str, name: str = "dataset") -> V
             f"({len(dataset)} samples) has two or more; search with num_candidates >= 2 and "
             "more simulations (--num-candidates, --num-simulations), or fit the returns "
             "themselves with QModel(targets='raw') "
-            "(on the CLI: sva train --targets raw, sva bench --q-targets raw)"
+            "(on the CLI: sva train --targets raw, sva eval --q-targets raw)"
         )
     return out
 
