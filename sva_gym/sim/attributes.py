@@ -487,7 +487,6 @@ class StackPlan:
         self.general = any(not _writes_through_dict(type(w), vars(w)) for w in planned)
         self.lens = tuple(map(len, self.dicts))
         skips = [skip] * depth + ([base_skip] if base_skip is not None else [])
-        # the values read on every call: all but the skipped names (their count is checked)
         # the values read on every call: all but the skipped names. The skipped names are looked
         # up too (not read): the same count of names, all present, is the same set of names
         keys = [tuple(k for k in d if k not in s) for d, s in zip(self.dicts, skips, strict=True)]
@@ -527,9 +526,9 @@ class StackPlan:
                 else:
                     _copy_plain(v)  # an object: records its type in _OPAQUE
             if mine:
-                width = max(2, len(mine))  # a lone name is read twice (_all_getter)
+                width = _width(tuple(mine))  # laid out as the share getter reads them
                 start = len(shared)
-                shared.extend(where if len(where) > 1 else where * 2)
+                shared.extend(_laid_out(tuple(where)))
                 share_dicts.append(d)
                 share_layers.append(layer)
                 slices.append((tuple(mine), slice(start, start + len(mine))))
