@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["AttributeSnapshot", "StackPlan", "capture_attributes", "restore_attributes"]
+__all__ = ["AttributeSnapshot", "StackPlan", "capture_attributes", "restore_attributes", "tuple_getter"]
 
 
 _SCALARS = (type(None), bool, int, float, complex, str, bytes, np.generic)
@@ -397,9 +397,10 @@ def _laid_out(keys: tuple[Any, ...]) -> tuple[Any, ...]:
     return keys * 2 if len(keys) == 1 else keys
 
 
-def _all_getter(keys: tuple[Any, ...]) -> Callable[[Any], tuple]:
-    """``itemgetter`` over ``keys`` that always returns a tuple of :func:`_width` values (a lone
-    key is looked up twice)."""
+def tuple_getter(keys: tuple[Any, ...]) -> Callable[[Any], tuple]:
+    """``operator.itemgetter`` over ``keys`` that always returns a tuple, of :func:`_width`
+    values: a lone key is looked up twice (``itemgetter`` over one key returns the bare
+    value), no keys give ``()``."""
     if not keys:
         return _no_values
     return operator.itemgetter(*_laid_out(keys))
@@ -410,7 +411,7 @@ def _no_values(d: Any) -> tuple:
 
 
 def _width(keys: tuple[Any, ...]) -> int:
-    """How many values :func:`_all_getter` over ``keys`` returns."""
+    """How many values :func:`tuple_getter` over ``keys`` returns."""
     return len(_laid_out(keys))
 
 
@@ -493,8 +494,8 @@ class StackPlan:
         skipped = [tuple(k for k in d if k in s) for d, s in zip(self.dicts, skips, strict=True)]
         if self.general:  # never captured: AttributeSnapshot's general path takes these layers
             keys = skipped = [()] * len(keys)
-        self.getters = tuple(_all_getter(k) for k in keys)
-        self.skipped = tuple(_all_getter(k) for k in skipped)
+        self.getters = tuple(tuple_getter(k) for k in keys)
+        self.skipped = tuple(tuple_getter(k) for k in skipped)
         flat = () if self.general else tuple(_flat(map(_call, self.getters, self.dicts)))
         self.types = tuple(map(type, flat))
         shared: list[int] = []  # indices into flat, laid out as the share getters read them
@@ -541,7 +542,7 @@ class StackPlan:
         # covered arrays: the very objects the plan was made with (a view into saved memory)
         self.pinned = tuple(v for _, _, v in pinned)
         self.pinned_keys = tuple(k for _, k, _ in pinned)
-        self.pinned_get = _all_getter(tuple(i for i, _, _ in pinned)) if pinned else None
+        self.pinned_get = tuple_getter(tuple(i for i, _, _ in pinned)) if pinned else None
         self.read, self.put_shared = _compiled(self.dicts, keys, skipped, self.share_slices, self.share_layers)
 
     def holds(self, head: dict[str, Any]) -> bool:

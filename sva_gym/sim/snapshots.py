@@ -33,7 +33,13 @@ import gymnasium as gym
 import numpy as np
 
 from sva_gym.errors import RestoreMismatchError, SnapshotUnsupportedError
-from sva_gym.sim.attributes import AttributeSnapshot, StackPlan, capture_attributes, restore_attributes
+from sva_gym.sim.attributes import (
+    AttributeSnapshot,
+    StackPlan,
+    capture_attributes,
+    restore_attributes,
+    tuple_getter,
+)
 
 __all__ = [
     "AttributeSnapshot",
@@ -391,7 +397,7 @@ class _Fused:
                  env_plan: _EnvPlan, by_lookup: bool) -> None:
         self.stack, self.adapter, self.depth = stack, adapter, depth
         self.env_plan, self.by_lookup, self.name = env_plan, by_lookup, adapter.name
-        self.pinned_get = _all_getter_or_none(parts.pinned)
+        self.pinned_get = tuple_getter(parts.pinned) if parts.pinned else None
         self.pinned = self.pinned_get(stack.base) if self.pinned_get is not None else ()
         self.get, self.put_parts = parts.get, parts.put
 
@@ -440,12 +446,6 @@ class _Fused:
 
 def _never(value: Any) -> bool:
     return False
-
-
-def _all_getter_or_none(keys: tuple[str, ...]) -> Callable[[Any], tuple] | None:
-    if not keys:
-        return None
-    return operator.itemgetter(*keys) if len(keys) > 1 else operator.itemgetter(*keys, *keys)
 
 
 def _fuse(env: gym.Env, plan: _EnvPlan, depth: int, adapter: SnapshotAdapter) -> _Fused | None:
