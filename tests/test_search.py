@@ -266,6 +266,34 @@ def test_collect_runs_episodes_and_writes_a_shard_per_episode(tmp_path):
     assert len(loaded) == len(ds) == sum(e.extra["samples"] for e in episodes)
 
 
+def test_collect_with_act_executes_acts_choice_and_searches_the_states_it_visits():
+    class Left:  # always steps left: the corridor is never finished
+        def __init__(self):
+            self.resets, self.seen = 0, []
+
+        def reset(self):
+            self.resets += 1
+
+        def __call__(self, obs):
+            self.seen.append(float(obs[0]))
+            return np.int64(0)
+
+    ds = sva_gym.ValueDataset()
+    env = sva_gym.SearchWrapper(CorridorEnv(length=3, max_steps=12), RandomDiscrete(2), num_candidates=4,
+                                num_simulations=8, rollout_depth=3, dataset=ds)
+    left = Left()
+    episodes = env.collect([0, 1], success="info", progress=False, act=left)
+    assert [(e.success, e.length, e.decisions) for e in episodes] == [(False, 12, 12)] * 2
+    assert left.resets == 2 and left.seen == [0.0] * 24  # act chose every step, from the start
+    roots = [s for s in ds if s.meta["root"]]
+    # every decision was searched, at the state act was in
+    assert sorted({(s.episode, s.step) for s in roots}) == [(e, t) for e in (0, 1) for t in range(12)]
+    assert {float(s.obs[0]) for s in roots} == {0.0}
+    assert env.obs is not None and env.obs[0] == 0.0
+    # without act, the search's own choice walks to the goal
+    assert all(e.success for e in env.collect([0], progress=False))
+
+
 def test_continuous_actions_and_chunks_on_pendulum():
     ds = sva_gym.ValueDataset()
     policy = sva_gym.GaussianPolicy(lambda obs: np.zeros(1), sigma=1.0, chunk=3, noise="chunk", low=-2, high=2,

@@ -327,6 +327,12 @@ class SearchWrapper(gym.Wrapper):
         return self._obs is not None and not self._done
 
     @property
+    def obs(self) -> Any:
+        """The real env's current observation (the last ``reset`` or ``step``); ``None``
+        before the first ``reset``."""
+        return self._obs
+
+    @property
     def adapter(self) -> Any:
         """The snapshot adapter of the env (``sva_gym.sim.find_adapter``)."""
         return self._adapter
@@ -517,10 +523,11 @@ class SearchWrapper(gym.Wrapper):
         success: str | SuccessFn = "info",
         out: str | None = None,
         progress: bool = True,
+        act: Callable[[Any], Any] | None = None,
     ) -> list[Episode]:
         """Run one searched episode per seed; see :func:`collect`."""
         return collect(self, seeds, max_decisions=max_decisions, success=success, out=out,
-                       progress=progress)
+                       progress=progress, act=act)
 
 
 def _sample_obs(obs: Any) -> Any:
@@ -529,12 +536,15 @@ def _sample_obs(obs: Any) -> Any:
 
 def search_episode(wrapper: SearchWrapper, ep: Episode, max_decisions: int | None = None,
                    on_decision: Callable[[int], None] | None = None, *, search_every: int = 1,
-                   stop_on_success: bool = False) -> Episode:
+                   stop_on_success: bool = False, act: Callable[[Any], Any] | None = None
+                   ) -> Episode:
     """Search and step ``wrapper`` (already reset) until its episode ends, counting into ``ep``.
 
     The one loop of a searched episode. Every ``search_every``-th decision is searched
     (:meth:`SearchWrapper.search_step`), the others take one policy sample
-    (:meth:`SearchWrapper.policy_step`). Each decision adds the chunk's return, env steps
+    (:meth:`SearchWrapper.policy_step`). With ``act``, ``act(obs)`` chooses every executed
+    action instead (after the search, on a searched decision), so the searched states are
+    the ones ``act`` visits. Each decision adds the chunk's return, env steps
     and success flag to ``ep.episode_return``, ``ep.length`` and
     ``ep.extra["info_success"]``, counts ``ep.decisions`` and calls
     ``on_decision(decisions)``; it stops at termination, truncation, ``max_decisions``
@@ -546,8 +556,14 @@ def search_episode(wrapper: SearchWrapper, ep: Episode, max_decisions: int | Non
             break
         if stop_on_success and ep.extra["info_success"]:
             break
-        step = wrapper.search_step if ep.decisions % search_every == 0 else wrapper.policy_step
-        _, (_, r, ep.terminated, ep.truncated, info) = step()
+        searched = ep.decisions % search_every == 0
+        if act is None:
+            step = wrapper.search_step if searched else wrapper.policy_step
+            _, (_, r, ep.terminated, ep.truncated, info) = step()
+        else:
+            if searched:
+                wrapper.search()
+            _, r, ep.terminated, ep.truncated, info = wrapper.step(act(wrapper.obs))
         ep.episode_return += r
         ep.length += info["chunk_steps"]
         ep.decisions += 1
@@ -566,10 +582,16 @@ def collect(
     out: str | None = None,
     progress: bool = True,
     on_episode: Callable[[Episode], None] | None = None,
+    act: Callable[[Any], Any] | None = None,
 ) -> list[Episode]:
     """Run searched episodes, one per seed, filling ``wrapper.dataset``.
 
-    Each decision is ``search()`` then executing the chosen root candidate.
+    Each decision is ``search()`` then executing the chosen root candidate, or with ``act``
+    executing ``act(obs)`` instead: a :class:`~sva_gym.act.best_of_n.BestOfNPolicy` as
+    ``act`` searches the states that best-of-N itself visits, so that a Q-model refitted on
+    the grown dataset has seen the states it will act in (a round of DAgger-style data
+    aggregation, with the search as the teacher). ``act.reset()`` is called at the start of
+    each episode where ``act`` has one.
     With ``out``, each finished episode's samples are also appended to that
     dataset directory as one shard, atomically, so an interrupted collection
     keeps every finished episode.
@@ -588,9 +610,11 @@ def collect(
     bar = tqdm(seeds, desc=f"search {wrapper.task}", unit="ep", disable=not progress)
     for seed in bar:
         wrapper.reset(seed=int(seed))
+        if act is not None and callable(getattr(act, "reset", None)):
+            act.reset()
         start = len(wrapper.dataset)
         ep = Episode(int(seed), False, 0.0, 0, 0, False, False, {"info_success": False})
-        search_episode(wrapper, ep, max_decisions)
+        search_episode(wrapper, ep, max_decisions, act=act)
         ep.extra["samples"] = len(wrapper.dataset) - start
         ep.success = bool(is_success(ep))
         if out is not None and len(wrapper.dataset) > start:
